@@ -1,0 +1,266 @@
+"""The ``jaxvisco`` command line: ``jaxvisco rheometry`` (demo) and ``jaxvisco fit``."""
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+MODELS = {
+    "oldroyd-b": ("OldroydB", ("G", "lam", "eta_s")),
+    "ucm": ("OldroydB", ("G", "lam", "eta_s")),
+    "oldroyd-a": ("OldroydA", ("G", "lam", "eta_s")),
+    "lcm": ("OldroydA", ("G", "lam", "eta_s")),
+    "fene-p": ("FENEP", ("G", "lam", "L", "eta_s")),
+    "fene-cr": ("FENECR", ("G", "lam", "L", "eta_s")),
+    "giesekus": ("Giesekus", ("G", "lam", "alpha", "eta_s")),
+    "johnson-segalman": ("JohnsonSegalman", ("G", "lam", "a", "eta_s")),
+}
+DEFAULTS = {"G": 1.0, "lam": 1.0, "eta_s": 0.0, "L": 10.0, "alpha": 0.3, "a": 0.8}
+# a starting value for a fitted parameter whose default sits on its bound
+FIT_START = {"eta_s": 0.1}
+
+
+class CLIError(Exception):
+    pass
+
+
+def _assignments(text: str | None, what: str) -> dict:
+    out = {}
+    if not text:
+        return out
+    for item in text.split(","):
+        if "=" not in item:
+            raise CLIError(f"{what}: expected NAME=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            raise CLIError(f"{what}: {k.strip()} has a non-numeric value {v!r}") from None
+    return out
+
+
+def read_csv(path: Path, protocol: str) -> tuple[np.ndarray, dict]:
+    """Read a data file: a header row, then numbers; first column ``t``/``rate``/``omega``."""
+    from ._fit import PROTOCOLS
+
+    xname, _, _, observables = PROTOCOLS[protocol]
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as e:
+        raise CLIError(f"cannot read {path}: {e.strerror}") from None
+    lines = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.startswith("#")]
+    if not lines:
+        raise CLIError(f"{path}: the file is empty")
+    header = [h.strip() for h in lines[0][1].split(",")]
+    if header[0] != xname:
+        raise CLIError(f"{path}: the first column must be {xname!r} for protocol {protocol!r}, "
+                       f"found {header[0]!r}")
+    if len(header) < 2:
+        raise CLIError(f"{path}: no observable columns after {xname!r}")
+    for h in header[1:]:
+        if h not in observables:
+            raise CLIError(f"{path}: column {h!r} is not an observable of {protocol!r} "
+                           f"(expected any of {', '.join(observables)})")
+    if len(set(header)) != len(header):
+        raise CLIError(f"{path}: a column name appears twice")
+    rows = []
+    for lineno, ln in lines[1:]:
+        cells = [c.strip() for c in ln.split(",")]
+        if len(cells) != len(header):
+            raise CLIError(f"{path}, line {lineno}: expected {len(header)} values, "
+                           f"found {len(cells)}")
+        try:
+            row = [float(c) for c in cells]
+        except ValueError:
+            raise CLIError(f"{path}, line {lineno}: a value is not a number: {ln!r}") from None
+        if not all(math.isfinite(v) for v in row):
+            raise CLIError(f"{path}, line {lineno}: non-finite value")
+        rows.append(row)
+    if len(rows) < 2:
+        raise CLIError(f"{path}: need at least two data rows")
+    data = np.array(rows)
+    return data[:, 0], {h: data[:, j] for j, h in enumerate(header) if j > 0}
+
+
+def _build_model(name, values):
+    import jaxvisco
+
+    cls_name, fields = MODELS[name]
+    return getattr(jaxvisco, cls_name)(**{f: values[f] for f in fields})
+
+
+def cmd_fit(args) -> int:
+    import jaxvisco
+    from ._fit import PROTOCOLS
+
+    if args.protocol not in PROTOCOLS:
+        raise CLIError(f"unknown protocol {args.protocol!r}; choose from {', '.join(PROTOCOLS)}")
+    if args.model not in MODELS:
+        raise CLIError(f"unknown model {args.model!r}; choose from {', '.join(MODELS)}")
+    fields = MODELS[args.model][1]
+    names = [n.strip() for n in args.fit.split(",") if n.strip()]
+    for n in names:
+        if n not in fields:
+            raise CLIError(f"model {args.model} has no parameter {n!r} ({', '.join(fields)})")
+    fixed = _assignments(args.fixed, "--fixed")
+    init = _assignments(args.init, "--init")
+    for n in list(fixed) + list(init):
+        if n not in fields:
+            raise CLIError(f"model {args.model} has no parameter {n!r} ({', '.join(fields)})")
+    if set(fixed) & set(names):
+        raise CLIError("a parameter cannot be both fitted and fixed")
+    values = {f: DEFAULTS[f] for f in fields}
+    for n in names:
+        values[n] = init.get(n, FIT_START.get(n, DEFAULTS[n]))
+    values.update(fixed)
+    if args.model in ("ucm", "lcm"):
+        if "eta_s" in names:
+            raise CLIError(f"{args.model} has no solvent: fit oldroyd-b/oldroyd-a instead")
+        values["eta_s"] = 0.0
+
+    x, data = read_csv(Path(args.data), args.protocol)
+    options = {}
+    if args.protocol in ("startup-shear", "startup-extension"):
+        if args.rate is None:
+            raise CLIError(f"protocol {args.protocol} needs --rate")
+        options["rate"] = args.rate
+    if args.protocol == "step-strain":
+        if args.strain is None:
+            raise CLIError("protocol step-strain needs --strain")
+        options["strain"] = args.strain
+    if args.protocol == "caber":
+        options.update(gamma=args.gamma, R0=args.R0)
+    try:
+        model = _build_model(args.model, values)
+        exp = jaxvisco.Experiment(args.protocol, x, data, **options)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+
+    t0 = time.perf_counter()
+    res = jaxvisco.fit(model, exp, names, method=args.method, max_steps=args.max_steps)
+    wall = time.perf_counter() - t0
+    dof = res.n_data - len(names)
+    print(f"jaxvisco fit: {args.model}, {args.protocol}, {res.n_data} data points, "
+          f"{dof} degrees of freedom, {int(res.steps)} steps, {wall:.1f} s: {res.message}")
+    print(f"  {'parameter':<10} {'value':>14} {'std. error':>12} {'rel.':>8}")
+    out = {}
+    for n in names:
+        v, e = float(res.values[n]), float(res.stderr[n])
+        rel = e / abs(v) if v != 0 else float("inf")
+        print(f"  {n:<10} {v:>14.6g} {e:>12.3g} {100 * rel:>7.2f}%")
+        out[n] = {"value": v, "stderr": e}
+    for n, v in fixed.items():
+        print(f"  {n:<10} {v:>14.6g} {'(fixed)':>12}")
+    summary = {
+        "model": args.model,
+        "protocol": args.protocol,
+        "options": options,
+        "parameters": out,
+        "fixed": fixed,
+        "cost": float(res.cost),
+        "n_data": res.n_data,
+        "converged": bool(res.converged),
+        "message": res.message,
+        "steps": int(res.steps),
+        "wall_time_s": wall,
+    }
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(summary, indent=2))
+        print(f"  wrote {args.json}")
+    plot = args.plot or (str(Path(args.json).with_suffix(".png")) if args.json else None)
+    if plot:
+        _plot_fit(res.model, exp, plot)
+        print(f"  wrote {plot}")
+    return 0 if bool(res.converged) else 3
+
+
+def _plot_fit(model, exp, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ._fit import Experiment, predict
+
+    x = np.asarray(exp.x)
+    if exp.protocol in ("steady-shear", "steady-extension", "saos"):
+        fine = np.geomspace(x.min(), x.max(), 100)
+    else:
+        fine = np.linspace(x.min(), x.max(), 200)
+    dense = Experiment(exp.protocol, fine, {k: np.zeros_like(fine) for k in exp.data},
+                       **exp.options)
+    pred = predict(model, dense)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, y in exp.data.items():
+        (line,) = ax.plot(fine, np.asarray(pred[name]), label=f"{name} (fit)")
+        ax.plot(x, np.asarray(y), "o", ms=4, color=line.get_color(), label=f"{name} (data)")
+    if exp.protocol in ("steady-shear", "steady-extension", "saos"):
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+    ax.set_xlabel({"t": "t", "rate": "rate", "omega": "omega"}[exp_xname(exp)])
+    ax.legend()
+    ax.set_title(f"{type(model).__name__}: {exp.protocol}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def exp_xname(exp):
+    from ._fit import PROTOCOLS
+
+    return PROTOCOLS[exp.protocol][0]
+
+
+def cmd_rheometry(args) -> int:
+    from ._demo import rheometry_demo
+
+    rheometry_demo(Path(args.out))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="jaxvisco", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("rheometry", help="rheometry tour of the named models: table + figure")
+    r.add_argument("--out", default="results/rheometry", help="output folder")
+    r.set_defaults(func=cmd_rheometry)
+
+    f = sub.add_parser("fit", help="fit material parameters to a CSV data file")
+    f.add_argument("data", help="CSV: header row; first column t, rate or omega")
+    f.add_argument("--protocol", required=True,
+                   help="steady-shear, startup-shear, saos, startup-extension, "
+                        "steady-extension, step-strain or caber")
+    f.add_argument("--model", required=True, help=", ".join(MODELS))
+    f.add_argument("--fit", required=True, help="comma-separated parameters to fit")
+    f.add_argument("--fixed", help="NAME=VALUE,... parameters held fixed")
+    f.add_argument("--init", help="NAME=VALUE,... starting values of fitted parameters")
+    f.add_argument("--rate", type=float, help="shear or extension rate of a start-up test")
+    f.add_argument("--strain", type=float, help="strain of a step-strain test")
+    f.add_argument("--gamma", type=float, default=1.0, help="surface tension (caber)")
+    f.add_argument("--R0", type=float, default=1.0, help="initial radius (caber)")
+    f.add_argument("--method", default="levenberg-marquardt",
+                   choices=["levenberg-marquardt", "adam", "lbfgs"])
+    f.add_argument("--max-steps", type=int, default=200)
+    f.add_argument("--json", help="write the fitted parameters and errors as JSON here")
+    f.add_argument("--plot", help="figure of data against fit (default: next to --json)")
+    f.set_defaults(func=cmd_fit)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except CLIError as e:
+        print(f"jaxvisco {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

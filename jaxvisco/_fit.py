@@ -1,0 +1,346 @@
+"""Fitting material parameters to rheometric data.
+
+A fit minimises ``sum r_i^2`` over a subset ``theta`` of a material's parameters, with the
+residuals ``r = (prediction - data) / scale`` stacked over experiments and observables.
+``scale`` is the user's ``sigma`` (measurement standard deviations) where given, and otherwise
+the root-mean-square of that observable's data, so that observables of different units count
+alike. Positivity and bounds are enforced by reparametrisation (``theta = exp(u)``,
+``theta = lo + (hi - lo) sigmoid(u)``, ...); the optimiser works on the unconstrained ``u``.
+
+Standard errors come from the curvature at the optimum (Gauss-Newton):
+``cov = s^2 (J^T J)^{-1}`` with ``J = dr/dtheta`` in the physical parameters and
+``s^2 = RSS / (n - p)``; with ``absolute_sigma=True`` (and ``sigma`` given) ``s^2 = 1``.
+"""
+
+from collections.abc import Sequence
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import optimistix as optx
+from jaxtyping import Array
+
+from . import _rheometry as rh
+from ._config import ensure_x64
+from ._material import AbstractMaterial, get_parameter, replace_parameters
+
+# protocol name -> (x name, function, required options, observables)
+PROTOCOLS = {
+    "steady-shear": ("rate", rh.steady_shear, (), ("sigma_xy", "n1", "n2", "eta")),
+    "startup-shear": ("t", rh.startup_shear, ("rate",), ("sigma_xy", "n1", "n2")),
+    "saos": ("omega", rh.saos, (), ("g_storage", "g_loss")),
+    "startup-extension": ("t", rh.startup_extension, ("rate",), ("eta_e",)),
+    "steady-extension": ("rate", rh.steady_extension, (), ("eta_e",)),
+    "step-strain": ("t", rh.step_strain, ("strain",), ("sigma_xy", "n1", "n2", "modulus")),
+    "caber": ("t", rh.caber, (), ("radius",)),
+}
+_OPTIONAL = {"caber": ("gamma", "R0", "capillary_factor")}
+_TIME_PROTOCOLS = {"startup-shear", "startup-extension", "step-strain", "caber"}
+
+
+class Experiment(eqx.Module, strict=True):
+    """One rheometric experiment: a protocol, its abscissa ``x`` (times, rates or
+    frequencies), observed values by name and optional standard deviations ``sigma``.
+
+    ``options`` holds the protocol's settings: ``rate`` for start-up tests, ``strain`` for a
+    step strain, ``gamma``/``R0``/``capillary_factor`` for CaBER.
+    """
+
+    protocol: str = eqx.field(static=True)
+    x: Array
+    data: dict
+    sigma: dict | None
+    options: dict = eqx.field(static=True)
+
+    def __init__(self, protocol: str, x, data: dict, *, sigma: dict | None = None, **options):
+        if protocol not in PROTOCOLS:
+            raise ValueError(f"unknown protocol {protocol!r}; choose from {', '.join(PROTOCOLS)}")
+        xname, _, required, observables = PROTOCOLS[protocol]
+        for opt in required:
+            if opt not in options:
+                raise ValueError(f"protocol {protocol!r} needs the option {opt}=...")
+        allowed = set(required) | set(_OPTIONAL.get(protocol, ()))
+        for opt in options:
+            if opt not in allowed:
+                raise ValueError(f"protocol {protocol!r} takes no option {opt!r}")
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim != 1 or x.size == 0:
+            raise ValueError(f"{xname} must be a non-empty 1D array")
+        if not data:
+            raise ValueError("an experiment needs at least one observable")
+        clean = {}
+        for name, y in data.items():
+            if name not in observables:
+                raise ValueError(
+                    f"protocol {protocol!r} has no observable {name!r}; "
+                    f"it has {', '.join(observables)}"
+                )
+            y = np.asarray(y, dtype=np.float64)
+            if y.shape != x.shape:
+                raise ValueError(f"{name} has shape {y.shape}, but {xname} has {x.shape}")
+            if not np.all(np.isfinite(y)):
+                raise ValueError(f"{name} contains non-finite values")
+            clean[name] = jnp.asarray(y)
+        if sigma is not None:
+            sigma = {k: jnp.asarray(np.broadcast_to(np.asarray(v, np.float64), x.shape))
+                     for k, v in sigma.items()}
+            if set(sigma) - set(clean):
+                raise ValueError("sigma names observables that are not in data")
+            for k, v in sigma.items():
+                if not np.all(np.asarray(v) > 0):
+                    raise ValueError(f"sigma[{k!r}] must be positive")
+        self.protocol = protocol
+        self.x = jnp.asarray(x)
+        self.data = clean
+        self.sigma = sigma
+        self.options = {k: float(v) for k, v in options.items()}
+
+
+def predict(model: AbstractMaterial, experiment: Experiment, *, adjoint=None,
+            solver=None) -> dict:
+    """The model's prediction of each observable of ``experiment``."""
+    _, fn, _, _ = PROTOCOLS[experiment.protocol]
+    kw = dict(experiment.options)
+    if experiment.protocol != "saos" and solver is not None:
+        kw["solver"] = solver
+    if experiment.protocol in _TIME_PROTOCOLS and adjoint is not None:
+        kw["adjoint"] = adjoint
+    if experiment.protocol in ("startup-shear", "startup-extension"):
+        res = fn(model, kw.pop("rate"), experiment.x, **kw)
+    elif experiment.protocol == "step-strain":
+        res = fn(model, kw.pop("strain"), experiment.x, **kw)
+    else:
+        res = fn(model, experiment.x, **kw)
+    return {name: getattr(res, name) for name in experiment.data}
+
+
+# --------------------------------------------------------------------------- transforms
+
+
+class _Transform(eqx.Module, strict=True):
+    kind: str = eqx.field(static=True)
+    lo: float
+    hi: float
+
+    def forward(self, u):  # unconstrained -> physical
+        if self.kind == "exp":
+            return self.lo + jnp.exp(u)
+        if self.kind == "sigmoid":
+            return self.lo + (self.hi - self.lo) * jax.nn.sigmoid(u)
+        return u
+
+    def inverse(self, theta):
+        if self.kind == "exp":
+            return jnp.log(theta - self.lo)
+        if self.kind == "sigmoid":
+            p = (theta - self.lo) / (self.hi - self.lo)
+            return jnp.log(p) - jnp.log1p(-p)
+        return theta
+
+
+_DEFAULT_BOUNDS = {
+    "G": (0.0, None), "lam": (0.0, None), "eta_s": (0.0, None), "C1": (0.0, None),
+    "C2": (0.0, None), "alpha": (0.0, 1.0), "a": (-1.0, 1.0), "L": (np.sqrt(3.0), None),
+}
+
+
+def _transform(name, bounds):
+    lo, hi = bounds.get(name, _DEFAULT_BOUNDS.get(name.split(".")[-1], (None, None)))
+    if lo is None and hi is None:
+        return _Transform("identity", 0.0, 0.0)
+    if hi is None:
+        return _Transform("exp", float(lo), 0.0)
+    if lo is None:
+        raise ValueError(f"bounds for {name}: an upper bound needs a lower bound")
+    if not hi > lo:
+        raise ValueError(f"bounds for {name}: need lo < hi, got ({lo}, {hi})")
+    return _Transform("sigmoid", float(lo), float(hi))
+
+
+# --------------------------------------------------------------------------- fit
+
+
+class FitResult(eqx.Module, strict=True):
+    """The outcome of :func:`fit`.
+
+    ``model`` carries the fitted values; ``values`` and ``stderr`` map each fitted name to
+    its estimate and standard error; ``covariance`` is in the order of ``names``; ``cost`` is
+    ``sum r^2 / 2`` at the optimum; ``converged`` says whether the optimiser met its tolerance
+    and every data point has a prediction; ``message`` says why not.
+    """
+
+    model: AbstractMaterial
+    names: tuple = eqx.field(static=True)
+    values: dict
+    stderr: dict
+    covariance: Array
+    cost: Array
+    residuals: Array
+    n_data: int = eqx.field(static=True)
+    steps: Array
+    converged: Array
+    method: str = eqx.field(static=True)
+    message: str = eqx.field(static=True)
+
+
+def _residual_fn(model, names, transforms, experiments, adjoint, solver=None):
+    scales = []
+    for exp in experiments:
+        for name, y in exp.data.items():
+            if exp.sigma is not None and name in exp.sigma:
+                scales.append(exp.sigma[name])
+            else:
+                rms = jnp.sqrt(jnp.mean(y**2))
+                scales.append(jnp.where(rms > 0, rms, 1.0) * jnp.ones_like(y))
+
+    def from_theta(theta):
+        m = replace_parameters(model, dict(zip(names, theta)))
+        out = []
+        for exp in experiments:
+            pred = predict(m, exp, adjoint=adjoint, solver=solver)
+            # A trial point without a prediction (no steady state, breakup) costs as if the
+            # prediction were 0, with zero gradient, so the optimiser backs away from it.
+            out.extend(jnp.where(jnp.isfinite(pred[n]), pred[n], 0.0) - exp.data[n]
+                       for n in exp.data)
+        return jnp.concatenate(out) / jnp.concatenate(scales)
+
+    def from_u(u, args=None):
+        theta = [t.forward(ui) for t, ui in zip(transforms, u)]
+        return from_theta(theta)
+
+    return from_u, from_theta
+
+
+def fit(
+    model: AbstractMaterial,
+    experiments: Experiment | Sequence[Experiment],
+    params: Sequence[str],
+    *,
+    method: str = "levenberg-marquardt",
+    bounds: dict | None = None,
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
+    max_steps: int = 200,
+    learning_rate: float = 0.05,
+    absolute_sigma: bool = False,
+    solver=None,
+) -> FitResult:
+    """Fit the parameters ``params`` of ``model`` to ``experiments``.
+
+    ``method`` is ``"levenberg-marquardt"`` (optimistix, forward-mode Jacobians through the
+    diffrax solves; the default and the fastest for a handful of parameters), ``"adam"`` or
+    ``"lbfgs"`` (optax, reverse-mode gradients, ``max_steps`` iterations). ``bounds`` maps a
+    name to ``(lo, hi)`` (``hi`` may be None); defaults keep moduli, times and viscosities
+    positive, ``alpha`` in (0, 1), ``a`` in (-1, 1) and ``L > sqrt(3)``. The starting point is
+    the value in ``model``, which must lie strictly inside the bounds. ``solver`` is the
+    diffrax solver of the predictions (default Kvaerno4; ``diffrax.Tsit5()`` is faster when
+    the relaxation is not stiff).
+    """
+    ensure_x64()
+    if isinstance(experiments, Experiment):
+        experiments = [experiments]
+    experiments = list(experiments)
+    if not experiments:
+        raise ValueError("no experiments to fit")
+    names = tuple(params)
+    if not names:
+        raise ValueError("no parameters to fit")
+    if len(set(names)) != len(names):
+        raise ValueError("a parameter is named twice")
+    bounds = {} if bounds is None else dict(bounds)
+    transforms = [_transform(n, bounds) for n in names]
+    theta0 = [get_parameter(model, n) for n in names]
+    u0 = []
+    for n, t, v in zip(names, transforms, theta0):
+        u = t.inverse(v)
+        if not np.isfinite(np.asarray(u)):
+            raise ValueError(f"the starting value {n} = {float(v)} is not inside its bounds")
+        u0.append(u)
+    u0 = jnp.stack(u0)
+    n_data = sum(int(y.size) for e in experiments for y in e.data.values())
+    if n_data <= len(names):
+        raise ValueError(f"{n_data} data points cannot determine {len(names)} parameters")
+
+    fwd = diffrax.ForwardMode()
+    if method == "levenberg-marquardt":
+        res_u, res_theta = _residual_fn(model, names, transforms, experiments, fwd, solver)
+        lm = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+        sol = optx.least_squares(res_u, lm, u0, max_steps=max_steps, throw=False,
+                                 options={"jac": "fwd"})
+        u_opt, steps = sol.value, sol.stats["num_steps"]
+        converged = sol.result == optx.RESULTS.successful
+    elif method in ("adam", "lbfgs"):
+        res_u, res_theta = _residual_fn(model, names, transforms, experiments, None, solver)
+        loss = lambda u: 0.5 * jnp.sum(res_u(u) ** 2)  # noqa: E731
+        value_and_grad = jax.jit(jax.value_and_grad(loss))
+        opt = optax.adam(learning_rate) if method == "adam" else optax.lbfgs()
+        state = opt.init(u0)
+        u = u0
+
+        @jax.jit
+        def step(u, state):
+            value, grad = value_and_grad(u)
+            if method == "lbfgs":
+                updates, state = opt.update(grad, state, u, value=value, grad=grad,
+                                            value_fn=loss)
+            else:
+                updates, state = opt.update(grad, state, u)
+            return optax.apply_updates(u, updates), state, value, grad
+
+        gnorm = jnp.inf
+        k = 0
+        for k in range(1, max_steps + 1):
+            u, state, value, grad = step(u, state)
+            gnorm = float(jnp.max(jnp.abs(grad)))
+            if gnorm < atol + rtol * abs(float(value)):
+                break
+        u_opt, steps = u, jnp.asarray(k)
+        converged = jnp.asarray(gnorm < atol + rtol * abs(float(value)))
+        _, res_theta = _residual_fn(model, names, transforms, experiments, fwd, solver)
+    else:
+        raise ValueError(f"unknown method {method!r}: use levenberg-marquardt, adam or lbfgs")
+
+    theta = jnp.stack([t.forward(ui) for t, ui in zip(transforms, u_opt)])
+    fitted = replace_parameters(model, dict(zip(names, theta)))
+    missing = sum(int(np.sum(~np.isfinite(np.asarray(v))))
+                  for e in experiments for v in predict(fitted, e, solver=solver).values())
+    message = "converged" if bool(converged) else "did not converge within max_steps"
+    if missing:
+        converged = jnp.asarray(False)
+        message = (f"{missing} data points have no model prediction at the optimum "
+                   "(no steady state or breakup): the fit is not valid")
+    r = res_theta(list(theta))
+    J = jax.jacfwd(lambda th: res_theta(list(th)))(theta)
+    rss = jnp.sum(r**2)
+    has_sigma = all(e.sigma is not None and set(e.sigma) >= set(e.data) for e in experiments)
+    s2 = 1.0 if (absolute_sigma and has_sigma) else rss / (n_data - len(names))
+    cov = s2 * jnp.linalg.pinv(J.T @ J)
+    stderr = jnp.sqrt(jnp.diag(cov))
+    return FitResult(
+        model=fitted,
+        names=names,
+        values={n: theta[i] for i, n in enumerate(names)},
+        stderr={n: stderr[i] for i, n in enumerate(names)},
+        covariance=cov,
+        cost=0.5 * rss,
+        residuals=r,
+        n_data=n_data,
+        steps=jnp.asarray(steps),
+        converged=jnp.asarray(converged),
+        method=method,
+        message=message,
+    )
+
+
+def loss(model: AbstractMaterial, experiments, params: Sequence[str], values, *,
+         solver=None) -> Array:
+    """``sum r^2 / 2`` at physical parameter ``values`` (differentiable, reverse mode)."""
+    if isinstance(experiments, Experiment):
+        experiments = [experiments]
+    names = tuple(params)
+    _, res_theta = _residual_fn(model, names, [_transform(n, {}) for n in names],
+                                list(experiments), None, solver)
+    return 0.5 * jnp.sum(res_theta(list(values)) ** 2)

@@ -1,0 +1,544 @@
+"""Materials: an elastic energy W(A), a relaxation law f(A), a slip parameter a.
+
+Every material is described by three ingredients (paper, Section III):
+
+- an elastic free energy density ``W(A)`` of the conformation tensor ``A``;
+- a relaxation law ``lam * A_a = f(A)``, where ``A_a`` is the Johnson-Segalman convected
+  derivative with slip ``a`` (eq. slipderivative; ``a = 1`` is upper-convected, ``a = -1``
+  lower-convected);
+- a solvent viscosity ``eta_s``.
+
+Only ``W`` and ``f`` are written by hand. The polymer stress and the dissipation follow from
+``jax.grad`` of ``W`` (eq. non-affine_diss, which reduces to eq. sigma_A and eq. P for a = 1):
+
+    sigma_p = 2 a dW/dA . A,        eps_p = -dW/dA : A_a,     A_a = f(A) / lam.
+
+Stress convention. For an incompressible flow an isotropic stress is absorbed into the pressure,
+so ``sigma_p`` is only defined up to a multiple of the identity. :meth:`AbstractMaterial.stress`
+returns ``2 a (dW/dA . A - dW/dA|_{A=I})``, which vanishes at ``A = I``. For the neo-Hookean
+energy this is exactly ``a G (A - I)`` (eq. neo_Hooke, eq. sigma_P_Hooke2); for the FENE-P/Gent
+energy it is ``G (F(I1) A - I)``, which differs from the paper's ``G F(I1) (A - I)``
+(eq. eq_FENE-P) by the isotropic ``G (F - 1) I`` only. Every observable of jaxvisco (shear
+stress, normal-stress differences, extensional stress differences, work on traceless rates) is
+independent of that choice.
+
+Johnson-Segalman convention: ``sigma_p = a G (A - I)`` with ``lam A_a = -(A - I)``, so the
+zero-shear polymer viscosity is ``a^2 G lam`` (not ``G lam``).
+"""
+
+import abc
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
+
+from ._validate import as_param, check
+
+
+def _eye():
+    return jnp.eye(3, dtype=jnp.float64)
+
+
+def invariants(A: Float[Array, "3 3"]) -> tuple[Array, Array, Array]:
+    """The invariants of eq. A_inv: ``I1 = tr A``, ``I2 = (I1^2 - A:A)/2``, ``I3 = det A``."""
+    I1 = jnp.trace(A)
+    I2 = 0.5 * (I1**2 - jnp.sum(A * A))
+    return I1, I2, jnp.linalg.det(A)
+
+
+def _fene_factor(I1, L):
+    """F(I1) = (L^2 - 3) / (L^2 - I1), the FENE spring factor (Section III.B)."""
+    return (L**2 - 3.0) / (L**2 - I1)
+
+
+# --------------------------------------------------------------------------- energies
+
+
+class AbstractEnergy(eqx.Module):
+    """An elastic free energy density ``W(A)``, minimal and zero at ``A = I``."""
+
+    @abc.abstractmethod
+    def __call__(self, A: Float[Array, "3 3"]) -> Float[Array, ""]:
+        """Return ``W(A)`` for one symmetric positive definite 3x3 tensor."""
+
+
+class NeoHookean(AbstractEnergy, strict=True):
+    """``W = G/2 (I1 - 3)`` (eq. W_Hooke)."""
+
+    G: Array
+
+    def __init__(self, G: ArrayLike):
+        self.G = as_param(G, "G")
+        check("G", self.G, lower=0.0, lower_open=True)
+
+    def __call__(self, A):
+        return 0.5 * self.G * (jnp.trace(A) - 3.0)
+
+
+class MooneyRivlin(AbstractEnergy, strict=True):
+    """``W = C1 (I1 - 3) + C2 (I2 - 3)``; small-strain shear modulus ``2 (C1 + C2)``
+    (Section II.B: W_1 and W_2 constant)."""
+
+    C1: Array
+    C2: Array
+
+    def __init__(self, C1: ArrayLike, C2: ArrayLike):
+        self.C1 = as_param(C1, "C1")
+        self.C2 = as_param(C2, "C2")
+        check("C1", self.C1, lower=0.0)
+        check("C2", self.C2, lower=0.0)
+        check("C1 + C2", self.C1 + self.C2, lower=0.0, lower_open=True)
+
+    def __call__(self, A):
+        I1, I2, _ = invariants(A)
+        return self.C1 * (I1 - 3.0) + self.C2 * (I2 - 3.0)
+
+
+class Gent(AbstractEnergy, strict=True):
+    """The FENE-P / Gent energy ``W = G/2 (L^2 - 3) ln F(I1)``, ``F = (L^2-3)/(L^2-I1)``
+    (eq. WP_FENE-P); finite only for ``I1 < L^2``."""
+
+    G: Array
+    L: Array
+
+    def __init__(self, G: ArrayLike, L: ArrayLike):
+        self.G = as_param(G, "G")
+        self.L = as_param(L, "L")
+        check("G", self.G, lower=0.0, lower_open=True)
+        check("L^2", self.L**2, lower=3.0, lower_open=True, hint=" (FENE extensibility)")
+
+    def __call__(self, A):
+        return 0.5 * self.G * (self.L**2 - 3.0) * jnp.log(_fene_factor(jnp.trace(A), self.L))
+
+
+class SecondInvariant(AbstractEnergy, strict=True):
+    """``W = G/2 (I2 - 3)``: the energy of the lower-convected elastic limit written on
+    ``A = B`` (Section III.C: ``I2(B) = I1(B^-1)`` when ``det B = 1``)."""
+
+    G: Array
+
+    def __init__(self, G: ArrayLike):
+        self.G = as_param(G, "G")
+        check("G", self.G, lower=0.0, lower_open=True)
+
+    def __call__(self, A):
+        return 0.5 * self.G * (invariants(A)[1] - 3.0)
+
+
+class FunctionEnergy(AbstractEnergy, strict=True):
+    """A user's energy ``fn(A) -> W``. Parameters closed over in ``fn`` are constants; for
+    differentiable parameters subclass :class:`AbstractEnergy` instead."""
+
+    fn: Callable = eqx.field(static=True)
+
+    def __call__(self, A):
+        return self.fn(A)
+
+
+# --------------------------------------------------------------------------- relaxation
+
+
+class AbstractRelaxation(eqx.Module):
+    """A relaxation law ``lam A_a = f(A)`` with ``f(I) = 0``."""
+
+    @abc.abstractmethod
+    def __call__(self, A: Float[Array, "3 3"]) -> Float[Array, "3 3"]:
+        """Return ``f(A)``."""
+
+
+class LinearRelaxation(AbstractRelaxation, strict=True):
+    """``f(A) = -(A - I)`` (eq. eq_ucmm, eq_JS)."""
+
+    def __call__(self, A):
+        return -(A - _eye())
+
+
+class FENEPRelaxation(AbstractRelaxation, strict=True):
+    """``f(A) = -(F(I1) A - I)`` (eq. feneprelax)."""
+
+    L: Array
+
+    def __init__(self, L: ArrayLike):
+        self.L = as_param(L, "L")
+        check("L^2", self.L**2, lower=3.0, lower_open=True, hint=" (FENE extensibility)")
+
+    def __call__(self, A):
+        return -(_fene_factor(jnp.trace(A), self.L) * A - _eye())
+
+
+class FENECRRelaxation(AbstractRelaxation, strict=True):
+    """``f(A) = -F(I1) (A - I)`` (FENE-CR, Section III.B)."""
+
+    L: Array
+
+    def __init__(self, L: ArrayLike):
+        self.L = as_param(L, "L")
+        check("L^2", self.L**2, lower=3.0, lower_open=True, hint=" (FENE extensibility)")
+
+    def __call__(self, A):
+        return -_fene_factor(jnp.trace(A), self.L) * (A - _eye())
+
+
+class GiesekusRelaxation(AbstractRelaxation, strict=True):
+    """``f(A) = -[(A - I) + alpha (A - I)^2]`` (eq. eq_Giesekus)."""
+
+    alpha: Array
+
+    def __init__(self, alpha: ArrayLike):
+        self.alpha = as_param(alpha, "alpha")
+        check("alpha", self.alpha, lower=0.0, upper=1.0)
+
+    def __call__(self, A):
+        D = A - _eye()
+        return -(D + self.alpha * D @ D)
+
+
+class InvariantRelaxation(AbstractRelaxation, strict=True):
+    """The general first-invariant law ``f(A) = -(g1(I1) A - g0(I1) I)`` (Section III.B);
+    thermodynamically consistent when ``I1 g1(I1) - 3 g0(I1) >= 0`` for ``I1 >= 3``."""
+
+    g1: Callable = eqx.field(static=True)
+    g0: Callable = eqx.field(static=True)
+
+    def __call__(self, A):
+        I1 = jnp.trace(A)
+        return -(self.g1(I1) * A - self.g0(I1) * _eye())
+
+
+# --------------------------------------------------------------------------- materials
+
+
+class AbstractMaterial(eqx.Module):
+    """A material: ``energy_law`` W, ``relaxation_law`` f, ``lam``, slip ``a``, ``eta_s``.
+
+    ``lam = inf`` is the elastic limit (no relaxation). All methods act on one 3x3 tensor and
+    broadcast over leading batch dimensions.
+    """
+
+    energy_law: eqx.AbstractVar[AbstractEnergy]
+    relaxation_law: eqx.AbstractVar[AbstractRelaxation]
+    lam: eqx.AbstractVar[Array]
+    a: eqx.AbstractVar[Array]
+    eta_s: eqx.AbstractVar[Array]
+
+    def energy(self, A: Float[ArrayLike, "*batch 3 3"]) -> Float[Array, "*batch"]:
+        """Elastic energy density ``W(A)``."""
+        return jnp.vectorize(self.energy_law, signature="(3,3)->()")(A)
+
+    def energy_gradient(self, A: Float[ArrayLike, "*batch 3 3"]) -> Float[Array, "*batch 3 3"]:
+        """``dW/dA`` by autodiff, symmetrised (W is a function of symmetric A)."""
+
+        def one(A):
+            g = jax.grad(self.energy_law)(A)
+            return 0.5 * (g + g.T)
+
+        return jnp.vectorize(one, signature="(3,3)->(3,3)")(A)
+
+    def stress(self, A: Float[ArrayLike, "*batch 3 3"]) -> Float[Array, "*batch 3 3"]:
+        """Polymer stress ``2 a (dW/dA . A - dW/dA|_I)`` (eq. non-affine_diss; zero at A = I).
+
+        See the module docstring for why the isotropic reference term is subtracted.
+        """
+
+        def one(A):
+            g = self.energy_gradient(A)
+            gA = g @ A
+            return self.a * (gA + gA.T) - 2.0 * self.a * self.energy_gradient(_eye())
+
+        return jnp.vectorize(one, signature="(3,3)->(3,3)")(A)
+
+    def relaxation_rate(self, A: Float[ArrayLike, "*batch 3 3"]) -> Float[Array, "*batch 3 3"]:
+        """``A_a = f(A) / lam``: the convected rate of A due to relaxation (0 for lam = inf)."""
+        return jnp.vectorize(
+            lambda A: self.relaxation_law(A) / self.lam, signature="(3,3)->(3,3)"
+        )(A)
+
+    def dissipation(self, A: Float[ArrayLike, "*batch 3 3"]) -> Float[Array, "*batch"]:
+        """Polymer dissipation ``eps_p = -dW/dA : A_a`` (eq. P, eq. non-affine_diss)."""
+        return -jnp.sum(self.energy_gradient(A) * self.relaxation_rate(A), axis=(-2, -1))
+
+
+def _material_params(G, lam, eta_s):
+    G, lam, eta_s = as_param(G, "G"), as_param(lam, "lam"), as_param(eta_s, "eta_s")
+    check("G", G, lower=0.0, lower_open=True)
+    check("lam", lam, lower=0.0, lower_open=True, allow_inf=True)
+    check("eta_s", eta_s, lower=0.0)
+    return G, lam, eta_s
+
+
+def _slip(a):
+    a = as_param(a, "a")
+    check("a", a, lower=-1.0, upper=1.0, hint=" (slip parameter)")
+    return a
+
+
+class Material(AbstractMaterial, strict=True):
+    """A general material from any energy and relaxation law.
+
+    ``Material(energy=NeoHookean(1.0))`` is the neo-Hookean solid (``lam = inf``). ``energy``
+    may also be a plain callable ``W(A)``; it is wrapped in :class:`FunctionEnergy`.
+    """
+
+    energy_law: AbstractEnergy
+    relaxation_law: AbstractRelaxation
+    lam: Array
+    a: Array
+    eta_s: Array
+
+    def __init__(self, *, energy, relaxation=None, lam=jnp.inf, a=1.0, eta_s=0.0):
+        if not isinstance(energy, AbstractEnergy):
+            if not callable(energy):
+                raise TypeError(f"energy must be an AbstractEnergy or a callable, got {energy!r}")
+            energy = FunctionEnergy(energy)
+        relaxation = LinearRelaxation() if relaxation is None else relaxation
+        if not isinstance(relaxation, AbstractRelaxation):
+            raise TypeError(f"relaxation must be an AbstractRelaxation, got {relaxation!r}")
+        self.energy_law = energy
+        self.relaxation_law = relaxation
+        self.lam = as_param(lam, "lam")
+        check("lam", self.lam, lower=0.0, lower_open=True, allow_inf=True)
+        self.a = _slip(a)
+        self.eta_s = as_param(eta_s, "eta_s")
+        check("eta_s", self.eta_s, lower=0.0)
+
+
+class OldroydB(AbstractMaterial, strict=True):
+    """Oldroyd-B (eq. eq_ucmm): neo-Hookean W, linear upper-convected relaxation.
+    ``eta_s = 0`` is the upper-convected Maxwell model. Polymer viscosity ``G lam``."""
+
+    G: Array
+    lam: Array
+    eta_s: Array
+
+    def __init__(self, G, lam, eta_s=0.0):
+        self.G, self.lam, self.eta_s = _material_params(G, lam, eta_s)
+
+    @property
+    def energy_law(self):
+        return NeoHookean(self.G)
+
+    @property
+    def relaxation_law(self):
+        return LinearRelaxation()
+
+    @property
+    def a(self):
+        return jnp.asarray(1.0)
+
+
+class OldroydA(AbstractMaterial, strict=True):
+    """Oldroyd-A (eq. lc_Maxwell2): neo-Hookean W, lower-convected (a = -1) relaxation,
+    ``sigma_p = -G (A - I)``. ``eta_s = 0`` is the lower-convected Maxwell model."""
+
+    G: Array
+    lam: Array
+    eta_s: Array
+
+    def __init__(self, G, lam, eta_s=0.0):
+        self.G, self.lam, self.eta_s = _material_params(G, lam, eta_s)
+
+    @property
+    def energy_law(self):
+        return NeoHookean(self.G)
+
+    @property
+    def relaxation_law(self):
+        return LinearRelaxation()
+
+    @property
+    def a(self):
+        return jnp.asarray(-1.0)
+
+
+class FENEP(AbstractMaterial, strict=True):
+    """FENE-P (eq. eq_FENE-P): Gent energy, relaxation ``-(F(I1) A - I)``."""
+
+    G: Array
+    lam: Array
+    L: Array
+    eta_s: Array
+
+    def __init__(self, G, lam, L, eta_s=0.0):
+        self.G, self.lam, self.eta_s = _material_params(G, lam, eta_s)
+        self.L = as_param(L, "L")
+        check("L^2", self.L**2, lower=3.0, lower_open=True, hint=" (FENE extensibility)")
+
+    @property
+    def energy_law(self):
+        return Gent(self.G, self.L)
+
+    @property
+    def relaxation_law(self):
+        return FENEPRelaxation(self.L)
+
+    @property
+    def a(self):
+        return jnp.asarray(1.0)
+
+
+class FENECR(AbstractMaterial, strict=True):
+    """FENE-CR (Section III.B): Gent energy, relaxation ``-F(I1) (A - I)``."""
+
+    G: Array
+    lam: Array
+    L: Array
+    eta_s: Array
+
+    def __init__(self, G, lam, L, eta_s=0.0):
+        self.G, self.lam, self.eta_s = _material_params(G, lam, eta_s)
+        self.L = as_param(L, "L")
+        check("L^2", self.L**2, lower=3.0, lower_open=True, hint=" (FENE extensibility)")
+
+    @property
+    def energy_law(self):
+        return Gent(self.G, self.L)
+
+    @property
+    def relaxation_law(self):
+        return FENECRRelaxation(self.L)
+
+    @property
+    def a(self):
+        return jnp.asarray(1.0)
+
+
+class Giesekus(AbstractMaterial, strict=True):
+    """Giesekus (eq. eq_Giesekus): neo-Hookean W, ``-[(A - I) + alpha (A - I)^2]``."""
+
+    G: Array
+    lam: Array
+    alpha: Array
+    eta_s: Array
+
+    def __init__(self, G, lam, alpha, eta_s=0.0):
+        self.G, self.lam, self.eta_s = _material_params(G, lam, eta_s)
+        self.alpha = as_param(alpha, "alpha")
+        check("alpha", self.alpha, lower=0.0, upper=1.0)
+
+    @property
+    def energy_law(self):
+        return NeoHookean(self.G)
+
+    @property
+    def relaxation_law(self):
+        return GiesekusRelaxation(self.alpha)
+
+    @property
+    def a(self):
+        return jnp.asarray(1.0)
+
+
+class JohnsonSegalman(AbstractMaterial, strict=True):
+    """Johnson-Segalman (eq. eq_JS): neo-Hookean W, linear relaxation in the slipping frame.
+    ``sigma_p = a G (A - I)``; zero-shear polymer viscosity ``a^2 G lam``."""
+
+    G: Array
+    lam: Array
+    a: Array
+    eta_s: Array
+
+    def __init__(self, G, lam, a, eta_s=0.0):
+        self.G, self.lam, self.eta_s = _material_params(G, lam, eta_s)
+        self.a = _slip(a)
+
+    @property
+    def energy_law(self):
+        return NeoHookean(self.G)
+
+    @property
+    def relaxation_law(self):
+        return LinearRelaxation()
+
+
+class _NoEnergy(AbstractEnergy, strict=True):
+    def __call__(self, A):
+        return 0.0 * jnp.trace(A)
+
+
+class Newtonian(AbstractMaterial, strict=True):
+    """A Newtonian fluid of viscosity ``eta_s``: no polymer (``W = 0``, no stress, no
+    dissipation). The conformation tensor is carried along passively."""
+
+    eta_s: Array
+
+    def __init__(self, eta_s):
+        self.eta_s = as_param(eta_s, "eta_s")
+        check("eta_s", self.eta_s, lower=0.0)
+
+    @property
+    def energy_law(self):
+        return _NoEnergy()
+
+    @property
+    def relaxation_law(self):
+        return LinearRelaxation()
+
+    @property
+    def lam(self):
+        return jnp.asarray(jnp.inf)
+
+    @property
+    def a(self):
+        return jnp.asarray(1.0)
+
+
+def UCM(G, lam) -> OldroydB:
+    """Upper-convected Maxwell: Oldroyd-B without solvent."""
+    return OldroydB(G, lam, eta_s=0.0)
+
+
+def LCM(G, lam) -> OldroydA:
+    """Lower-convected Maxwell: Oldroyd-A without solvent."""
+    return OldroydA(G, lam, eta_s=0.0)
+
+
+def get_parameter(model, name: str):
+    """Read a (possibly dotted) parameter name, e.g. ``"lam"`` or ``"energy_law.G"``."""
+    obj = model
+    for part in name.split("."):
+        if not hasattr(type(obj), "__dataclass_fields__") or part not in obj.__dataclass_fields__:
+            raise KeyError(
+                f"{type(model).__name__} has no parameter {name!r}; "
+                f"available: {', '.join(parameter_names(model))}"
+            )
+        obj = getattr(obj, part)
+    return obj
+
+
+def parameter_names(model) -> list[str]:
+    """The names of all scalar array parameters of a material (dotted for nested ones)."""
+    names = []
+
+    def walk(obj, prefix):
+        for f in getattr(obj, "__dataclass_fields__", {}).values():
+            if f.metadata.get("static", False):
+                continue
+            value = getattr(obj, f.name)
+            if isinstance(value, eqx.Module):
+                walk(value, prefix + f.name + ".")
+            elif eqx.is_array(value):
+                names.append(prefix + f.name)
+
+    walk(model, "")
+    return names
+
+
+def replace_parameters(model, values: dict):
+    """Return a copy of ``model`` with the named parameters replaced (no validation: used
+    inside transformed code, where the values come from a bounded reparametrisation)."""
+    names = list(values)
+    for n in names:
+        get_parameter(model, n)
+
+    def where(m):
+        out = []
+        for n in names:
+            obj = m
+            for part in n.split("."):
+                obj = getattr(obj, part)
+            out.append(obj)
+        return out
+
+    return eqx.tree_at(where, model, [jnp.asarray(values[n], jnp.float64) for n in names])

@@ -1,0 +1,467 @@
+"""Rheometric protocols for any material, with total (solvent + polymer) stresses.
+
+Conventions:
+
+- simple shear ``v = rate * y e_x``: ``sigma_xy``, ``n1 = s_xx - s_yy``, ``n2 = s_yy - s_zz``;
+- uniaxial extension ``v = rate * (-x/2, -y/2, z)``: ``eta_e = (s_zz - s_xx) / rate``;
+- the total stress is ``eta_s (L + L^T) + sigma_p(A)`` (eq. sigma_OB); pressure drops out of
+  every reported quantity.
+
+All results are differentiable with respect to the material's parameters. Steady states are
+found by integrating from rest until ``|dA/dt| / rate < steady_tol (1 + |A|)`` and then solved
+exactly by Newton's method (optimistix, implicit-function-theorem derivatives). Where no
+steady state exists (the stress grows without bound, e.g. Oldroyd-B extension at
+``lam * rate >= 1/2``, or an elastic solid in shear) the result's ``steady`` flag is False and
+its values are NaN.
+"""
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array
+
+from ._config import ensure_x64
+from ._kinematics import (
+    conformation_rate,
+    default_solver,
+    extension_gradient,
+    shear_gradient,
+    slip_velocity_gradient,
+    solve_flow,
+)
+from ._material import AbstractMaterial
+from ._validate import _concrete
+
+_IU = np.triu_indices(3)
+
+
+def _pack(A):
+    return A[..., _IU[0], _IU[1]]
+
+
+def _unpack(v):
+    A = jnp.zeros(v.shape[:-1] + (3, 3), v.dtype)
+    A = A.at[..., _IU[0], _IU[1]].set(v)
+    return A.at[..., _IU[1], _IU[0]].set(v)
+
+
+def _check_model(model):
+    ensure_x64()
+    if not isinstance(model, AbstractMaterial):
+        raise TypeError(f"expected a jaxvisco material, got {type(model).__name__}")
+
+
+def _check_rates(rates, name="rates", *, positive=False):
+    r = np.atleast_1d(np.asarray(rates, dtype=np.float64))
+    if r.ndim != 1 or r.size == 0:
+        raise ValueError(f"{name} must be a non-empty 1D array")
+    if not np.all(np.isfinite(r)) or np.any(r == 0):
+        raise ValueError(f"{name} must be finite and nonzero, got {r}")
+    if positive and np.any(r < 0):
+        raise ValueError(f"{name} must be positive, got {r}")
+    return jnp.asarray(r)
+
+
+def _check_times(ts):
+    t = np.atleast_1d(np.asarray(ts, dtype=np.float64))
+    if t.ndim != 1 or t.size == 0:
+        raise ValueError("ts must be a non-empty 1D array")
+    if not np.all(np.isfinite(t)) or t[0] < 0 or np.any(np.diff(t) <= 0):
+        raise ValueError("ts must be finite, non-negative and strictly increasing")
+    return jnp.asarray(t)
+
+
+def _scalar(x, name):
+    v = float(np.asarray(x, dtype=np.float64))
+    if not np.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {v}")
+    return v
+
+
+def _total_stress(model, A, L):
+    return model.eta_s * (L + L.T) + model.stress(A)
+
+
+# --------------------------------------------------------------------------- results
+
+
+class SteadyShear(eqx.Module, strict=True):
+    """Steady simple shear at each ``rate``: ``sigma_xy``, ``n1``, ``n2``, the viscosity
+    ``eta = sigma_xy / rate``, the conformation ``A`` and whether a steady state exists."""
+
+    rate: Array
+    sigma_xy: Array
+    n1: Array
+    n2: Array
+    eta: Array
+    A: Array
+    steady: Array
+
+
+class StartupShear(eqx.Module, strict=True):
+    """Start-up of simple shear from rest (A = I) at ``t = 0``."""
+
+    t: Array
+    sigma_xy: Array
+    n1: Array
+    n2: Array
+    A: Array
+
+
+class SAOS(eqx.Module, strict=True):
+    """Small-amplitude oscillatory shear: storage and loss moduli ``G'``, ``G''``."""
+
+    omega: Array
+    g_storage: Array
+    g_loss: Array
+
+
+class StartupExtension(eqx.Module, strict=True):
+    """Start-up of uniaxial extension from rest: transient extensional viscosity."""
+
+    t: Array
+    eta_e: Array
+    A: Array
+
+
+class SteadyExtension(eqx.Module, strict=True):
+    """Steady uniaxial extension at each ``rate``."""
+
+    rate: Array
+    eta_e: Array
+    A: Array
+    steady: Array
+
+
+class StepStrain(eqx.Module, strict=True):
+    """Relaxation after a step shear strain at ``t = 0``; ``modulus = sigma_xy / strain``."""
+
+    t: Array
+    sigma_xy: Array
+    n1: Array
+    n2: Array
+    modulus: Array
+    A: Array
+
+
+class Caber(eqx.Module, strict=True):
+    """Capillary thinning of a filament: ``radius(t)``, ``strain_rate`` = ``-2 R'/R``,
+    ``A(t)`` and ``t_breakup`` (``inf`` if the radius never fell below ``r_min``; after
+    breakup the radius is reported as 0). ``success`` is False if the integration stopped
+    early (``max_steps``); the radii it could not compute are NaN."""
+
+    t: Array
+    radius: Array
+    strain_rate: Array
+    A: Array
+    t_breakup: Array
+    success: Array
+
+
+# --------------------------------------------------------------------------- steady states
+
+
+def _steady_one(model, L, rate, steady_tol, rtol, atol, t_max, max_steps, solver):
+    """Steady A in the flow L: integrate to a steady-state event, then Newton-polish."""
+    scale = 1.0 / jnp.abs(rate)
+    # The transient only supplies Newton's starting guess; derivatives come from the
+    # implicit function theorem at the root, so the transient sees no tangents.
+    frozen = jax.lax.stop_gradient(model)
+
+    def rhs(t, A, args):
+        return conformation_rate(frozen, A, L)
+
+    def is_steady(t, A, args, **kwargs):
+        return scale * jnp.linalg.norm(rhs(t, A, args)) < steady_tol * (1 + jnp.linalg.norm(A))
+
+    def is_unbounded(t, A, args, **kwargs):
+        n = jnp.linalg.norm(A)
+        return (n > 1e12) | ~jnp.isfinite(n)
+
+    lam_f = jnp.where(jnp.isfinite(frozen.lam), frozen.lam, 0.0)
+    t_end = t_max * scale + 100.0 * lam_f
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(rhs),
+        default_solver() if solver is None else solver,
+        0.0,
+        t_end,
+        None,
+        jnp.eye(3),
+        saveat=diffrax.SaveAt(t1=True),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        event=diffrax.Event([is_steady, is_unbounded]),
+        max_steps=max_steps,
+        throw=False,
+    )
+    reached = sol.event_mask[0] & (sol.result == diffrax.RESULTS.event_occurred)
+    eye6 = _pack(jnp.eye(3))
+
+    def raw_residual(v, model):
+        return scale * _pack(conformation_rate(model, _unpack(v), L))
+
+    newton = optx.Newton(rtol=1e-13, atol=1e-13)
+    # Stage 1, no derivatives: polish the transient's end state and decide whether it is a
+    # steady state (converged, finite, SPD).
+    guess = jax.lax.stop_gradient(jnp.where(reached, _pack(sol.ys[-1]), eye6))
+    pre = optx.root_find(raw_residual, newton, guess, args=frozen, max_steps=64, throw=False)
+    pre_A = _unpack(pre.value)
+    good = (
+        reached
+        & (pre.result == optx.RESULTS.successful)
+        & jnp.all(jnp.isfinite(pre.value))
+        & jnp.all(jnp.linalg.eigvalsh(jnp.where(jnp.isfinite(pre_A), pre_A, 0.0)) > 0)
+    )
+
+    # Stage 2, differentiable: one Newton step from the converged root v* with the Jacobian
+    # held constant, v = v* - J^{-1} r(v*, theta). Its value is v* (r(v*) = 0 to round-off)
+    # and its derivative is -J^{-1} dr/dtheta: the implicit function theorem, in forward and
+    # reverse mode alike. Where there is no steady state the step is skipped (zero derivative).
+    v_star = jax.lax.stop_gradient(jnp.where(good, pre.value, eye6))
+    J = jax.jacfwd(raw_residual)(v_star, frozen)
+    J = jnp.where(good & jnp.all(jnp.isfinite(J)), J, jnp.eye(6))
+    r = jnp.where(good, raw_residual(v_star, model), 0.0)
+    A = _unpack(v_star - jnp.linalg.solve(J, r))
+    ok = good
+    return A, ok
+
+
+@eqx.filter_jit
+def _steady_many(model, Ls, rates, steady_tol, rtol, atol, t_max, max_steps, solver):
+    def one(L, rate):
+        A, ok = _steady_one(model, L, rate, steady_tol, rtol, atol, t_max, max_steps, solver)
+        return A, ok, _total_stress(model, A, L)
+
+    return jax.vmap(one)(Ls, rates)
+
+
+def _nan_where(ok, x):
+    ok = jnp.reshape(ok, ok.shape + (1,) * (x.ndim - ok.ndim))
+    return jnp.where(ok, x, jnp.nan)
+
+
+def steady_shear(model: AbstractMaterial, rates, *, steady_tol=1e-6, rtol=1e-9, atol=1e-11,
+                 t_max=1e3, max_steps=100_000, solver=None) -> SteadyShear:
+    """Steady simple shear at each shear rate.
+
+    ``steady_tol`` is the steady-state criterion of the integration phase (the Newton polish
+    then solves ``dA/dt = 0`` to 1e-13); ``t_max`` bounds that phase at
+    ``t_max / rate + 100 lam``. ``solver`` is any diffrax solver (default Kvaerno4).
+    """
+    _check_model(model)
+    rates = _check_rates(rates)
+    Ls = jax.vmap(shear_gradient)(rates)
+    A, ok, s = _steady_many(model, Ls, rates, steady_tol, rtol, atol, t_max, max_steps,
+                            solver)
+    sxy = _nan_where(ok, s[:, 0, 1])
+    return SteadyShear(
+        rate=rates,
+        sigma_xy=sxy,
+        n1=_nan_where(ok, s[:, 0, 0] - s[:, 1, 1]),
+        n2=_nan_where(ok, s[:, 1, 1] - s[:, 2, 2]),
+        eta=sxy / rates,
+        A=_nan_where(ok, A),
+        steady=ok,
+    )
+
+
+def steady_extension(model: AbstractMaterial, rates, *, steady_tol=1e-6, rtol=1e-9,
+                     atol=1e-11, t_max=1e3, max_steps=100_000, solver=None) -> SteadyExtension:
+    """Steady uniaxial extension at each rate (see :func:`steady_shear` for the options)."""
+    _check_model(model)
+    rates = _check_rates(rates)
+    Ls = jax.vmap(extension_gradient)(rates)
+    A, ok, s = _steady_many(model, Ls, rates, steady_tol, rtol, atol, t_max, max_steps,
+                            solver)
+    return SteadyExtension(
+        rate=rates,
+        eta_e=_nan_where(ok, (s[:, 2, 2] - s[:, 0, 0]) / rates),
+        A=_nan_where(ok, A),
+        steady=ok,
+    )
+
+
+# --------------------------------------------------------------------------- transients
+
+
+@eqx.filter_jit
+def _constant_flow(model, L, ts, A0, rtol, atol, max_steps, adjoint, solver):
+    sol = solve_flow(model, lambda t, args: L, ts, A0=A0, t0=0.0, rtol=rtol, atol=atol,
+                     max_steps=max_steps, adjoint=adjoint, solver=solver)
+    stress = jax.vmap(lambda A: _total_stress(model, A, L))(sol.A)
+    return sol.A, stress
+
+
+def startup_shear(model: AbstractMaterial, rate, ts, *, rtol=1e-9, atol=1e-11,
+                  max_steps=100_000, adjoint=None, solver=None) -> StartupShear:
+    """Shear at constant ``rate`` switched on at ``t = 0`` with the material at rest.
+    ``adjoint=diffrax.ForwardMode()`` enables ``jax.jacfwd`` through the solve."""
+    _check_model(model)
+    rate = _scalar(rate, "rate")
+    ts = _check_times(ts)
+    L = shear_gradient(rate)
+    A, s = _constant_flow(model, L, ts, jnp.eye(3), rtol, atol, max_steps, adjoint,
+                          solver)
+    return StartupShear(t=ts, sigma_xy=s[:, 0, 1], n1=s[:, 0, 0] - s[:, 1, 1],
+                        n2=s[:, 1, 1] - s[:, 2, 2], A=A)
+
+
+def startup_extension(model: AbstractMaterial, rate, ts, *, rtol=1e-9, atol=1e-11,
+                      max_steps=100_000, adjoint=None, solver=None) -> StartupExtension:
+    """Uniaxial extension at constant ``rate`` switched on at ``t = 0`` from rest."""
+    _check_model(model)
+    rate = _scalar(rate, "rate")
+    if rate == 0:
+        raise ValueError("rate must be nonzero for an extensional viscosity")
+    ts = _check_times(ts)
+    L = extension_gradient(rate)
+    A, s = _constant_flow(model, L, ts, jnp.eye(3), rtol, atol, max_steps, adjoint,
+                          solver)
+    return StartupExtension(t=ts, eta_e=(s[:, 2, 2] - s[:, 0, 0]) / rate, A=A)
+
+
+def step_strain(model: AbstractMaterial, strain, ts, *, rtol=1e-9, atol=1e-11,
+                max_steps=100_000, adjoint=None, solver=None) -> StepStrain:
+    """A shear strain ``strain`` applied instantaneously at ``t = 0``, then relaxation at rest.
+
+    During the step relaxation has no time to act, so ``dA/ds = M A + A M^T`` with
+    ``M = L_a`` of unit-strain shear gives ``A(0+) = expm(M) expm(M)^T`` (``F F^T`` for a = 1).
+    The solvent's delta function at ``t = 0`` is not reported.
+    """
+    _check_model(model)
+    strain = _scalar(strain, "strain")
+    ts = _check_times(ts)
+    M = slip_velocity_gradient(shear_gradient(strain), model.a)
+    E = jax.scipy.linalg.expm(M)
+    A0 = E @ E.T
+    A, s = _constant_flow(model, jnp.zeros((3, 3)), ts, A0, rtol, atol, max_steps, adjoint,
+                          solver)
+    sxy = s[:, 0, 1]
+    modulus = sxy / strain if strain != 0 else jnp.full_like(sxy, jnp.nan)
+    return StepStrain(t=ts, sigma_xy=sxy, n1=s[:, 0, 0] - s[:, 1, 1],
+                      n2=s[:, 1, 1] - s[:, 2, 2], modulus=modulus, A=A)
+
+
+@eqx.filter_jit
+def _saos(model, omegas):
+    eye6 = _pack(jnp.eye(3))
+    J = jax.jacfwd(lambda v: _pack(model.relaxation_rate(_unpack(v))))(eye6)
+    Ds = jax.jacfwd(lambda v: _pack(model.stress(_unpack(v))))(eye6)
+    S = _pack(shear_gradient(1.0) + shear_gradient(1.0).T)
+    b = model.a * S  # dA/dt at A = I per unit strain rate: L_a + L_a^T = a (L + L^T)
+
+    def one(w):
+        Ahat = jnp.linalg.solve(1j * w * jnp.eye(6) - J, 1j * w * b)
+        shat = Ds @ Ahat + 1j * w * model.eta_s * S
+        return shat[1]  # the xy entry of the packed (xx, xy, xz, yy, yz, zz)
+
+    g = jax.vmap(one)(omegas)
+    return jnp.real(g), jnp.imag(g)
+
+
+def saos(model: AbstractMaterial, omegas) -> SAOS:
+    """Storage and loss moduli from the exact linear response about ``A = I``.
+
+    With ``A = I + Re(A_hat e^{i w t})`` under the strain ``Re(e^{i w t})``, linearising
+    ``dA/dt = L_a A + A L_a^T + f(A)/lam`` gives ``(i w - J) A_hat = i w a (e_x e_y + e_y e_x)``
+    with ``J`` the Jacobian of ``f/lam`` at ``I`` (by autodiff); then
+    ``G' + i G'' = (Dsigma_p(I)[A_hat])_xy + i w eta_s``.
+    """
+    _check_model(model)
+    omegas = _check_rates(omegas, "omegas", positive=True)
+    gs, gl = _saos(model, omegas)
+    return SAOS(omega=omegas, g_storage=gs, g_loss=gl)
+
+
+# --------------------------------------------------------------------------- CaBER
+
+
+@eqx.filter_jit
+def _caber(model, ts, gamma, R0, capillary_factor, r_min, rtol, atol, max_steps, adjoint,
+           solver):
+    def strain_rate(logR, A):
+        s = model.stress(A)
+        tension = capillary_factor * gamma * jnp.exp(-logR)
+        return (tension - (s[2, 2] - s[0, 0])) / (3.0 * model.eta_s)
+
+    def rhs(t, y, args):
+        logR, A = y
+        e = strain_rate(logR, A)
+        return -0.5 * e, conformation_rate(model, A, extension_gradient(e))
+
+    def thin(t, y, args, **kwargs):  # crosses zero at breakup; located by root finding
+        return y[0] - jnp.log(r_min)
+
+    def blown(t, y, args, **kwargs):
+        return ~jnp.all(jnp.isfinite(y[1]))
+
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(rhs),
+        default_solver() if solver is None else solver,
+        0.0,
+        ts[-1],
+        None,
+        (jnp.log(R0), jnp.eye(3)),
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        event=diffrax.Event([thin, blown], root_finder=optx.Newton(rtol=1e-12, atol=1e-12)),
+        max_steps=max_steps,
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        throw=False,
+    )
+    logR, A = sol.ys[0]
+    # diffrax fills the save slots after the solve stopped with inf: after breakup the
+    # radius is 0; after a failed solve (max_steps) nothing is known, so NaN.
+    hit = sol.result == diffrax.RESULTS.event_occurred
+    success = hit | (sol.result == diffrax.RESULTS.successful)
+    after = ~jnp.isfinite(logR)
+    safe_logR = jnp.where(after, 0.0, logR)
+    safe_A = jnp.where(after[:, None, None], jnp.eye(3), A)
+    radius = jnp.where(after, jnp.where(hit, 0.0, jnp.nan), jnp.exp(safe_logR))
+    rate = jnp.where(after, jnp.nan, jax.vmap(strain_rate)(safe_logR, safe_A))
+    A = jnp.where(after[:, None, None], jnp.nan, A)
+    t_break = jnp.where(hit, sol.ts[1][-1], jnp.inf)
+    return radius, rate, A, t_break, success
+
+
+def caber(model: AbstractMaterial, ts, *, gamma=1.0, R0=1.0, capillary_factor=1.0,
+          r_min=1e-6, rtol=1e-9, atol=1e-9, max_steps=100_000, adjoint=None,
+          solver=None) -> Caber:
+    """Capillary thinning (0D CaBER) of a filament of radius ``R(t)``.
+
+    The filament is in uniaxial extension at ``epsdot = -2 R'/R`` set by the force balance
+
+        capillary_factor * gamma / R = 3 eta_s epsdot + (s_zz - s_rr)_p,
+
+    i.e. the capillary pressure of a cylinder ``gamma/R`` (``capillary_factor = 1``, the
+    default) balances the viscous and polymer tensile stresses. Slender-filament analyses
+    replace the factor 1 by ``2X - 1`` (Entov-Hinch, X = 0.7127); pass it as
+    ``capillary_factor``. For Oldroyd-B the late elasto-capillary regime thins as
+    ``exp(-t / (3 lam))``. A Newtonian filament thins linearly, ``R' = -gamma / (6 eta_s)``,
+    and breaks at ``R < r_min * R0``. Requires ``eta_s > 0`` (with ``eta_s = 0`` the balance is
+    algebraic and the initial state A = I cannot satisfy it).
+
+    The problem stiffens as the filament thins (the force balance couples ``A_zz ~ 1/R`` to
+    the strain rate at a rate ~ 1/(eta_s R)), so an explicit solver runs out of steps; with
+    the default Kvaerno4 the stage iterations stall when ``atol`` is far below the round-off
+    of ``A_zz`` (seen at atol 1e-10 and 1e-11), hence the default ``atol = 1e-9``.
+    """
+    _check_model(model)
+    eta_s = _concrete(model.eta_s)
+    if eta_s is not None and not eta_s > 0:
+        raise ValueError("caber needs a solvent viscosity eta_s > 0 (the force balance "
+                         "gamma/R = 3 eta_s epsdot + (s_zz - s_rr)_p is an ODE only then)")
+    ts = _check_times(ts)
+    gamma = _scalar(gamma, "gamma")
+    R0 = _scalar(R0, "R0")
+    if gamma <= 0 or R0 <= 0:
+        raise ValueError("gamma and R0 must be positive")
+    if not 0 < r_min < 1:
+        raise ValueError("r_min must be in (0, 1) (a fraction of R0)")
+    radius, rate, A, t_break, success = _caber(model, ts, gamma, R0, capillary_factor,
+                                         r_min * R0, rtol, atol, max_steps, adjoint,
+                          solver)
+    return Caber(t=ts, radius=radius, strain_rate=rate, A=A, t_breakup=t_break,
+                 success=success)

@@ -1,0 +1,27 @@
+import jax
+import numpy as np
+import pytest
+
+import jaxvisco  # noqa: F401  (enables x64)
+
+jax.config.update("jax_enable_x64", True)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261213)
+
+
+def random_spd(rng, n, *, unimodular=True, scale=1.0):
+    """n random SPD 3x3 tensors, det = 1 when unimodular (the paper's det A = 1)."""
+    M = rng.standard_normal((n, 3, 3)) * scale
+    A = np.eye(3) + 0.5 * (M @ np.swapaxes(M, -1, -2))
+    if unimodular:
+        A = A / np.linalg.det(A)[:, None, None] ** (1 / 3)
+    return A
+
+
+def random_traceless(rng, n=None, scale=1.0):
+    shape = (3, 3) if n is None else (n, 3, 3)
+    L = rng.standard_normal(shape) * scale
+    return L - np.trace(L, axis1=-2, axis2=-1)[..., None, None] * np.eye(3) / 3
