@@ -38,7 +38,7 @@ def rheometry_demo(out: Path) -> dict:
     rates = np.geomspace(1e-2, 1e2, 25)
     omegas = np.geomspace(1e-2, 1e2, 40)
     ts_ext = np.linspace(0.0, 5.0, 101)
-    ts_caber = np.linspace(0.0, 40.0, 201)
+    ts_caber = np.linspace(0.0, 25.0, 126)
     results = {}
     # None of these flows is stiff (lam * rate >= 1e-2), so the explicit Tsit5 is the
     # cheaper choice; it compiles in about a third of Kvaerno4's time.
@@ -49,7 +49,7 @@ def rheometry_demo(out: Path) -> dict:
         sa = rh.saos(m, omegas)
         ext = rh.startup_extension(m, 1.0, ts_ext, solver=solver)
         sext = rh.steady_extension(m, [0.2, 1.0], solver=solver)
-        cab = rh.caber(m, ts_caber, r_min=1e-4, solver=solver)
+        cab = rh.caber(m, ts_caber, r_min=1e-4)  # stiff as R -> 0: default Kvaerno4
         gs, gl = np.asarray(sa.g_storage), np.asarray(sa.g_loss)
         cross = np.nan
         idx = np.nonzero(np.diff(np.sign(gs - gl)))[0]

@@ -427,7 +427,7 @@ def _caber(model, ts, gamma, R0, capillary_factor, r_min, rtol, atol, max_steps,
 
 
 def caber(model: AbstractMaterial, ts, *, gamma=1.0, R0=1.0, capillary_factor=1.0,
-          r_min=1e-6, rtol=1e-9, atol=1e-9, max_steps=100_000, adjoint=None,
+          r_min=1e-3, rtol=1e-9, atol=1e-9, max_steps=100_000, adjoint=None,
           solver=None) -> Caber:
     """Capillary thinning (0D CaBER) of a filament of radius ``R(t)``.
 
@@ -447,6 +447,10 @@ def caber(model: AbstractMaterial, ts, *, gamma=1.0, R0=1.0, capillary_factor=1.
     the strain rate at a rate ~ 1/(eta_s R)), so an explicit solver runs out of steps; with
     the default Kvaerno4 the stage iterations stall when ``atol`` is far below the round-off
     of ``A_zz`` (seen at atol 1e-10 and 1e-11), hence the default ``atol = 1e-9``.
+
+    Range: with these defaults an Oldroyd-B filament (G = 1, lam = 1, eta_s = 0.1) is resolved
+    down to R ~ 1e-5 R0 and a Newtonian one to ``r_min = 1e-4``; below that the step count
+    explodes and the run stops with ``success = False`` (radii NaN), never with wrong data.
     """
     _check_model(model)
     eta_s = _concrete(model.eta_s)
