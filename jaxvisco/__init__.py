@@ -9,51 +9,45 @@ viscoelasticity and elasticity": an energy W(A), a relaxation law, a slip parame
 
 from . import _config  # noqa: F401  (enables x64 first)
 from . import rheometry as rheometry
-from ._fit import (
-    Experiment as Experiment,
-    FitResult as FitResult,
-    fit as fit,
-    loss as fit_loss,
-    predict as predict,
-)
-from ._kinematics import (
-    FlowSolution as FlowSolution,
-    conformation_rate as conformation_rate,
-    extension_gradient as extension_gradient,
-    finger_tensor as finger_tensor,
-    lower_convected as lower_convected,
-    shear_gradient as shear_gradient,
-    slip_convected as slip_convected,
-    slip_velocity_gradient as slip_velocity_gradient,
-    solve_flow as solve_flow,
-    upper_convected as upper_convected,
-)
-from ._material import (
-    FENECR as FENECR,
-    FENEP as FENEP,
-    LCM as LCM,
-    UCM as UCM,
-    AbstractEnergy as AbstractEnergy,
-    AbstractMaterial as AbstractMaterial,
-    AbstractRelaxation as AbstractRelaxation,
-    FENECRRelaxation as FENECRRelaxation,
-    FENEPRelaxation as FENEPRelaxation,
-    FunctionEnergy as FunctionEnergy,
-    Gent as Gent,
-    Giesekus as Giesekus,
-    GiesekusRelaxation as GiesekusRelaxation,
-    InvariantRelaxation as InvariantRelaxation,
-    JohnsonSegalman as JohnsonSegalman,
-    LinearRelaxation as LinearRelaxation,
-    Material as Material,
-    MooneyRivlin as MooneyRivlin,
-    NeoHookean as NeoHookean,
-    Newtonian as Newtonian,
-    OldroydA as OldroydA,
-    OldroydB as OldroydB,
-    SecondInvariant as SecondInvariant,
-    invariants as invariants,
-    parameter_names as parameter_names,
-)
+from ._fit import Experiment as Experiment
+from ._fit import FitResult as FitResult
+from ._fit import fit as fit
+from ._fit import fit_loss as fit_loss
+from ._fit import predict as predict
+from ._kinematics import FlowSolution as FlowSolution
+from ._kinematics import conformation_rate as conformation_rate
+from ._kinematics import extension_gradient as extension_gradient
+from ._kinematics import finger_tensor as finger_tensor
+from ._kinematics import lower_convected as lower_convected
+from ._kinematics import shear_gradient as shear_gradient
+from ._kinematics import slip_convected as slip_convected
+from ._kinematics import slip_velocity_gradient as slip_velocity_gradient
+from ._kinematics import solve_flow as solve_flow
+from ._kinematics import upper_convected as upper_convected
+from ._material import FENECR as FENECR
+from ._material import FENEP as FENEP
+from ._material import LCM as LCM
+from ._material import UCM as UCM
+from ._material import AbstractEnergy as AbstractEnergy
+from ._material import AbstractMaterial as AbstractMaterial
+from ._material import AbstractRelaxation as AbstractRelaxation
+from ._material import FENECRRelaxation as FENECRRelaxation
+from ._material import FENEPRelaxation as FENEPRelaxation
+from ._material import FunctionEnergy as FunctionEnergy
+from ._material import Gent as Gent
+from ._material import Giesekus as Giesekus
+from ._material import GiesekusRelaxation as GiesekusRelaxation
+from ._material import InvariantRelaxation as InvariantRelaxation
+from ._material import JohnsonSegalman as JohnsonSegalman
+from ._material import LinearRelaxation as LinearRelaxation
+from ._material import Material as Material
+from ._material import MooneyRivlin as MooneyRivlin
+from ._material import NeoHookean as NeoHookean
+from ._material import Newtonian as Newtonian
+from ._material import OldroydA as OldroydA
+from ._material import OldroydB as OldroydB
+from ._material import SecondInvariant as SecondInvariant
+from ._material import invariants as invariants
+from ._material import parameter_names as parameter_names
 
 __version__ = "0.1.0"

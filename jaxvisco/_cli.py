@@ -95,6 +95,7 @@ def _build_model(name, values):
 
 def cmd_fit(args) -> int:
     import jaxvisco
+
     from ._fit import PROTOCOLS
 
     if args.protocol not in PROTOCOLS:

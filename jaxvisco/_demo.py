@@ -4,7 +4,6 @@ import json
 import time
 from pathlib import Path
 
-import diffrax
 import numpy as np
 
 from . import _material as mat
@@ -40,15 +39,12 @@ def rheometry_demo(out: Path) -> dict:
     ts_ext = np.linspace(0.0, 5.0, 101)
     ts_caber = np.linspace(0.0, 25.0, 126)
     results = {}
-    # None of these flows is stiff (lam * rate >= 1e-2), so the explicit Tsit5 is the
-    # cheaper choice; it compiles in about a third of Kvaerno4's time.
-    solver = diffrax.Tsit5()
     t0 = time.perf_counter()
     for name, m in demo_models().items():
-        ss = rh.steady_shear(m, rates, solver=solver)
+        ss = rh.steady_shear(m, rates)
         sa = rh.saos(m, omegas)
-        ext = rh.startup_extension(m, 1.0, ts_ext, solver=solver)
-        sext = rh.steady_extension(m, [0.2, 1.0], solver=solver)
+        ext = rh.startup_extension(m, 1.0, ts_ext)
+        sext = rh.steady_extension(m, [0.2, 1.0])
         cab = rh.caber(m, ts_caber, r_min=1e-4)  # stiff as R -> 0: default Kvaerno4
         gs, gl = np.asarray(sa.g_storage), np.asarray(sa.g_loss)
         cross = np.nan
@@ -57,7 +53,8 @@ def rheometry_demo(out: Path) -> dict:
             i = idx[0]
             # log-linear interpolation of G' - G'' = 0
             a, b = np.log(gs[i] / gl[i]), np.log(gs[i + 1] / gl[i + 1])
-            cross = float(np.exp(np.log(omegas[i]) + a / (a - b) * np.log(omegas[i + 1] / omegas[i])))
+            step = np.log(omegas[i + 1] / omegas[i])
+            cross = float(np.exp(np.log(omegas[i]) + a / (a - b) * step))
         lam = float(m.lam)
         results[name] = {
             "eta_0": float(ss.eta[0]),

@@ -214,6 +214,48 @@ def _residual_fn(model, names, transforms, experiments, adjoint, solver=None):
     return from_u, from_theta
 
 
+# The solves below are filter_jit-ed with the model and the experiments as arguments, so a
+# second fit with the same structure (model type, protocols, data sizes, fitted names) reuses
+# the compiled code instead of compiling again.
+
+
+@eqx.filter_jit
+def _lm_solve(model, experiments, u0, names, transforms, solver, rtol, atol, max_steps):
+    res_u, _ = _residual_fn(model, names, transforms, experiments, diffrax.ForwardMode(), solver)
+    sol = optx.least_squares(res_u, optx.LevenbergMarquardt(rtol=rtol, atol=atol), u0,
+                             max_steps=max_steps, throw=False, options={"jac": "fwd"})
+    return sol.value, sol.stats["num_steps"], sol.result == optx.RESULTS.successful
+
+
+def _optax(method, learning_rate):
+    return optax.adam(learning_rate) if method == "adam" else optax.lbfgs()
+
+
+@eqx.filter_jit
+def _optax_step(u, state, model, experiments, names, transforms, solver, method, learning_rate):
+    res_u, _ = _residual_fn(model, names, transforms, experiments, None, solver)
+
+    def loss(u):
+        return 0.5 * jnp.sum(res_u(u) ** 2)
+
+    value, grad = jax.value_and_grad(loss)(u)
+    opt = _optax(method, learning_rate)
+    if method == "lbfgs":
+        updates, state = opt.update(grad, state, u, value=value, grad=grad, value_fn=loss)
+    else:
+        updates, state = opt.update(grad, state, u)
+    return optax.apply_updates(u, updates), state, value, grad
+
+
+@eqx.filter_jit
+def _residual_and_jacobian(model, experiments, theta, names, solver):
+    identity = tuple(_Transform("identity", 0.0, 0.0) for _ in names)
+    _, res_theta = _residual_fn(model, names, identity, experiments, diffrax.ForwardMode(), solver)
+    r = res_theta(list(theta))
+    J = jax.jacfwd(lambda th: res_theta(list(th)))(theta)
+    return r, J
+
+
 def fit(
     model: AbstractMaterial,
     experiments: Experiment | Sequence[Experiment],
@@ -236,8 +278,10 @@ def fit(
     name to ``(lo, hi)`` (``hi`` may be None); defaults keep moduli, times and viscosities
     positive, ``alpha`` in (0, 1), ``a`` in (-1, 1) and ``L > sqrt(3)``. The starting point is
     the value in ``model``, which must lie strictly inside the bounds. ``solver`` is the
-    diffrax solver of the predictions (default Kvaerno4; ``diffrax.Tsit5()`` is faster when
-    the relaxation is not stiff).
+    diffrax solver of the predictions (default: each protocol's own, Tsit5 except CaBER).
+    Prefer explicit solvers here: under forward-mode differentiation an implicit solver
+    differentiates its per-step Newton solves, which fails at a rejected step whose Newton
+    iteration diverged.
     """
     ensure_x64()
     if isinstance(experiments, Experiment):
@@ -264,46 +308,27 @@ def fit(
     if n_data <= len(names):
         raise ValueError(f"{n_data} data points cannot determine {len(names)} parameters")
 
-    fwd = diffrax.ForwardMode()
+    transforms = tuple(transforms)
     if method == "levenberg-marquardt":
-        res_u, res_theta = _residual_fn(model, names, transforms, experiments, fwd, solver)
-        lm = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
-        sol = optx.least_squares(res_u, lm, u0, max_steps=max_steps, throw=False,
-                                 options={"jac": "fwd"})
-        u_opt, steps = sol.value, sol.stats["num_steps"]
-        converged = sol.result == optx.RESULTS.successful
+        u_opt, steps, converged = _lm_solve(model, experiments, u0, names, transforms, solver,
+                                            rtol, atol, max_steps)
     elif method in ("adam", "lbfgs"):
-        res_u, res_theta = _residual_fn(model, names, transforms, experiments, None, solver)
-        loss = lambda u: 0.5 * jnp.sum(res_u(u) ** 2)  # noqa: E731
-        value_and_grad = jax.jit(jax.value_and_grad(loss))
-        opt = optax.adam(learning_rate) if method == "adam" else optax.lbfgs()
-        state = opt.init(u0)
+        state = _optax(method, learning_rate).init(u0)
         u = u0
-
-        @jax.jit
-        def step(u, state):
-            value, grad = value_and_grad(u)
-            if method == "lbfgs":
-                updates, state = opt.update(grad, state, u, value=value, grad=grad,
-                                            value_fn=loss)
-            else:
-                updates, state = opt.update(grad, state, u)
-            return optax.apply_updates(u, updates), state, value, grad
-
-        gnorm = jnp.inf
-        k = 0
-        for k in range(1, max_steps + 1):
-            u, state, value, grad = step(u, state)
-            gnorm = float(jnp.max(jnp.abs(grad)))
-            if gnorm < atol + rtol * abs(float(value)):
+        gnorm, value, k = np.inf, np.inf, 0
+        for k in range(1, max_steps + 1):  # noqa: B007  (k is the step count after the loop)
+            u, state, value, grad = _optax_step(u, state, model, experiments, names, transforms,
+                                                solver, method, learning_rate)
+            gnorm, value = float(jnp.max(jnp.abs(grad))), float(value)
+            if gnorm < atol + rtol * abs(value):
                 break
         u_opt, steps = u, jnp.asarray(k)
-        converged = jnp.asarray(gnorm < atol + rtol * abs(float(value)))
-        _, res_theta = _residual_fn(model, names, transforms, experiments, fwd, solver)
+        converged = jnp.asarray(gnorm < atol + rtol * abs(value))
     else:
         raise ValueError(f"unknown method {method!r}: use levenberg-marquardt, adam or lbfgs")
 
     theta = jnp.stack([t.forward(ui) for t, ui in zip(transforms, u_opt)])
+    r, J = _residual_and_jacobian(model, experiments, theta, names, solver)
     fitted = replace_parameters(model, dict(zip(names, theta)))
     missing = sum(int(np.sum(~np.isfinite(np.asarray(v))))
                   for e in experiments for v in predict(fitted, e, solver=solver).values())
@@ -312,8 +337,6 @@ def fit(
         converged = jnp.asarray(False)
         message = (f"{missing} data points have no model prediction at the optimum "
                    "(no steady state or breakup): the fit is not valid")
-    r = res_theta(list(theta))
-    J = jax.jacfwd(lambda th: res_theta(list(th)))(theta)
     rss = jnp.sum(r**2)
     has_sigma = all(e.sigma is not None and set(e.sigma) >= set(e.data) for e in experiments)
     s2 = 1.0 if (absolute_sigma and has_sigma) else rss / (n_data - len(names))
@@ -335,7 +358,7 @@ def fit(
     )
 
 
-def loss(model: AbstractMaterial, experiments, params: Sequence[str], values, *,
+def fit_loss(model: AbstractMaterial, experiments, params: Sequence[str], values, *,
          solver=None) -> Array:
     """``sum r^2 / 2`` at physical parameter ``values`` (differentiable, reverse mode)."""
     if isinstance(experiments, Experiment):

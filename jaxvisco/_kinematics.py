@@ -16,7 +16,6 @@ from collections.abc import Callable
 
 import diffrax
 import equinox as eqx
-
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -72,9 +71,19 @@ class FlowSolution(eqx.Module, strict=True):
 
 
 def default_solver():
-    """Kvaerno4, an L-stable ESDIRK 4(3): stiff relaxation (small lam) is safe. For
-    non-stiff problems ``diffrax.Tsit5()`` takes about 5x fewer steps at the same error
-    (see benchmarks/rheometry.py); Kvaerno5 rejected half its steps in our tests."""
+    """Tsit5, explicit 5(4): the default for homogeneous flows.
+
+    Measured on Giesekus start-up shear at rtol 1e-9 (benchmarks/rheometry.py): Tsit5 needs
+    70 steps and about 1 ms, Kvaerno4 (an L-stable ESDIRK) 338 steps and about 40 ms, at the
+    same error. Rheometric flows are stiff only when ``lam`` is far below the experiment's
+    duration T (the explicit step is bounded by ~3 lam, so ~T/(3 lam) steps); for
+    ``T / lam > 1e4`` pass ``solver=diffrax.Kvaerno4()``.
+    """
+    return diffrax.Tsit5()
+
+
+def stiff_solver():
+    """Kvaerno4, L-stable ESDIRK 4(3); Kvaerno5 rejected half its steps in our tests."""
     return diffrax.Kvaerno4()
 
 

@@ -31,6 +31,7 @@ from ._kinematics import (
     shear_gradient,
     slip_velocity_gradient,
     solve_flow,
+    stiff_solver,
 )
 from ._material import AbstractMaterial
 from ._validate import _concrete
@@ -55,6 +56,8 @@ def _check_model(model):
 
 
 def _check_rates(rates, name="rates", *, positive=False):
+    if isinstance(rates, jax.core.Tracer):  # validated by the caller (e.g. an Experiment)
+        return rates
     r = np.atleast_1d(np.asarray(rates, dtype=np.float64))
     if r.ndim != 1 or r.size == 0:
         raise ValueError(f"{name} must be a non-empty 1D array")
@@ -66,6 +69,8 @@ def _check_rates(rates, name="rates", *, positive=False):
 
 
 def _check_times(ts):
+    if isinstance(ts, jax.core.Tracer):
+        return ts
     t = np.atleast_1d(np.asarray(ts, dtype=np.float64))
     if t.ndim != 1 or t.size == 0:
         raise ValueError("ts must be a non-empty 1D array")
@@ -248,7 +253,7 @@ def steady_shear(model: AbstractMaterial, rates, *, steady_tol=1e-6, rtol=1e-9, 
 
     ``steady_tol`` is the steady-state criterion of the integration phase (the Newton polish
     then solves ``dA/dt = 0`` to 1e-13); ``t_max`` bounds that phase at
-    ``t_max / rate + 100 lam``. ``solver`` is any diffrax solver (default Kvaerno4).
+    ``t_max / rate + 100 lam``. ``solver`` is any diffrax solver (default Tsit5).
     """
     _check_model(model)
     rates = _check_rates(rates)
@@ -399,7 +404,7 @@ def _caber(model, ts, gamma, R0, capillary_factor, r_min, rtol, atol, max_steps,
 
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(rhs),
-        default_solver() if solver is None else solver,
+        stiff_solver() if solver is None else solver,
         0.0,
         ts[-1],
         None,
@@ -444,9 +449,9 @@ def caber(model: AbstractMaterial, ts, *, gamma=1.0, R0=1.0, capillary_factor=1.
     algebraic and the initial state A = I cannot satisfy it).
 
     The problem stiffens as the filament thins (the force balance couples ``A_zz ~ 1/R`` to
-    the strain rate at a rate ~ 1/(eta_s R)), so an explicit solver runs out of steps; with
-    the default Kvaerno4 the stage iterations stall when ``atol`` is far below the round-off
-    of ``A_zz`` (seen at atol 1e-10 and 1e-11), hence the default ``atol = 1e-9``.
+    the strain rate at a rate ~ 1/(eta_s R)), so an explicit solver runs out of steps and the
+    default here is the implicit Kvaerno4. Its stage iterations stall when ``atol`` is far
+    below the round-off of ``A_zz`` (seen at atol 1e-10 and 1e-11), hence ``atol = 1e-9``.
 
     Range: with these defaults an Oldroyd-B filament (G = 1, lam = 1, eta_s = 0.1) is resolved
     down to R ~ 1e-5 R0 and a Newtonian one to ``r_min = 1e-4``; below that the step count

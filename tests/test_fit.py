@@ -60,7 +60,7 @@ def test_loss_gradient_matches_central_differences():
     for i in range(3):
         e = np.zeros(3)
         e[i] = 1.0
-        fd = central_difference(lambda s: float(loss(jnp.asarray(p0 + s * e))), 0.0, 1e-5)
+        fd = central_difference(lambda s, e=e: float(loss(jnp.asarray(p0 + s * e))), 0.0, 1e-5)
         assert g[i] == pytest.approx(fd, rel=1e-6)
 
 
@@ -101,3 +101,35 @@ def test_bad_fits_raise():
         jv.fit(m, jv.Experiment("saos", [1.0], {"g_loss": [1.0]}), ["G", "lam"])
     with pytest.raises(ValueError, match="method"):
         jv.fit(m, exp, ["G"], method="newton")
+
+
+def test_second_fit_reuses_compiled_code(monkeypatch):
+    """A fit with new data of the same structure traces nothing new (no recompilation)."""
+    import jaxvisco._fit as fitmod
+
+    calls = []
+    original = fitmod._residual_fn
+    counting = lambda *a, **k: calls.append(1) or original(*a, **k)
+    monkeypatch.setattr(fitmod, "_residual_fn", counting)
+    w = np.geomspace(0.1, 10, 13)  # a size no other test uses, so the first fit must trace
+    m0 = jv.OldroydB(1.0, 1.0, eta_s=0.05)
+    for G, lam in ((2.0, 0.5), (3.0, 0.7)):
+        r = rh.saos(jv.OldroydB(G, lam, eta_s=0.05), w)
+        exp = jv.Experiment("saos", w, {"g_storage": r.g_storage, "g_loss": r.g_loss})
+        res = jv.fit(m0, exp, ["G", "lam"])
+        assert float(res.values["G"]) == pytest.approx(G, rel=1e-8)
+        if G == 2.0:
+            first = len(calls)
+    assert first > 0 and len(calls) == first
+
+
+def test_caber_fit_recovers_oldroyd_b():
+    m = jv.OldroydB(0.3, 2.0, eta_s=0.2)
+    ts = np.linspace(0.5, 20, 30)
+    rng = np.random.default_rng(3)
+    noisy = np.asarray(rh.caber(m, ts).radius) * (1 + 0.01 * rng.standard_normal(30))
+    exp = jv.Experiment("caber", ts, {"radius": noisy})
+    res = jv.fit(jv.OldroydB(0.5, 1.0, eta_s=0.2), exp, ["G", "lam"])
+    assert bool(res.converged), res.message
+    for name, truth in (("G", 0.3), ("lam", 2.0)):
+        assert abs(float(res.values[name]) - truth) < 3 * float(res.stderr[name])

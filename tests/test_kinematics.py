@@ -54,8 +54,8 @@ def test_johnson_segalman_shear_oscillation(a):
     """Section II.C: (A)_a = 0 in shear oscillates with frequency sqrt(1 - a^2) rate."""
     rate = 1.3
     ts = np.linspace(0.0, 12.0, 25)
-    sol = jv.solve_flow(jv.JohnsonSegalman(1.0, jnp.inf, a), lambda t, args: jv.shear_gradient(rate),
-                        ts, **TOL)
+    shear = lambda t, args: jv.shear_gradient(rate)
+    sol = jv.solve_flow(jv.JohnsonSegalman(1.0, jnp.inf, a), shear, ts, **TOL)
     w = np.sqrt(1 - a**2) * rate * ts
     xx = (1 - a * np.cos(w)) / (1 - a)
     yy = (1 + a * np.cos(w)) / (1 + a)
@@ -122,8 +122,8 @@ def test_forward_mode_through_flow_solve():
 
     def axy(lam):
         m = jv.OldroydB(1.0, lam)
-        return jv.solve_flow(m, lambda t, args: jv.shear_gradient(1.0), ts, adjoint=diffrax.ForwardMode(),
-                             **TOL).A[-1, 0, 1]
+        shear = lambda t, args: jv.shear_gradient(1.0)
+        return jv.solve_flow(m, shear, ts, adjoint=diffrax.ForwardMode(), **TOL).A[-1, 0, 1]
 
     d = jax.jacfwd(axy)(2.0)
     # closed form A_xy = rate lam (1 - exp(-t/lam)): d/dlam = 1 - exp(-1/lam)(1 + 1/lam)

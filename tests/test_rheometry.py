@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import central_difference
-from scipy.optimize import brentq, fsolve
+from scipy.optimize import brentq
 
 import jaxvisco as jv
 from jaxvisco import rheometry as rh
@@ -231,7 +231,7 @@ def test_gradients_match_finite_differences():
         for i in range(3):
             e = np.zeros(3)
             e[i] = 1.0
-            fd = central_difference(lambda s: float(f(jnp.asarray(p0 + s * e))), 0.0, 1e-5)
+            fd = central_difference(lambda s, e=e: float(f(jnp.asarray(p0 + s * e))), 0.0, 1e-5)
             assert g[i] == pytest.approx(fd, rel=1e-6)
 
 
@@ -269,3 +269,16 @@ def test_stiff_relaxation_with_explicit_and_implicit_solvers():
     for solver in (None, diffrax.Tsit5()):
         r = rh.startup_shear(m, 1.0, ts, solver=solver)
         np.testing.assert_allclose(r.sigma_xy, 1e-4 * (1 - np.exp(-ts / 1e-4)), rtol=1e-6)
+
+
+def test_new_parameter_values_do_not_recompile(monkeypatch):
+    import jaxvisco._rheometry as rmod
+
+    calls = []
+    original = rmod._total_stress
+    monkeypatch.setattr(rmod, "_total_stress", lambda *a: calls.append(1) or original(*a))
+    ts = np.linspace(0, 1, 17)  # a size no other test uses, so the first call must trace
+    rh.startup_shear(jv.Giesekus(1.0, 1.0, 0.2, eta_s=0.1), 1.0, ts)
+    first = len(calls)
+    rh.startup_shear(jv.Giesekus(2.0, 0.3, 0.6, eta_s=0.0), 1.0, ts)
+    assert first > 0 and len(calls) == first
