@@ -1,0 +1,333 @@
+"""Block-banded Jacobians and their LU factorisation.
+
+Unknowns are laid out by xi column: ``u`` has shape (n, b), one block of ``b`` values per
+column (all eta points of all fields, plus per-column unknowns such as the surface height),
+and a small vector ``g`` of global unknowns (a pressure level, a Lagrange multiplier). A
+residual ``fn(u, g, args) -> (R, Rg)`` has the same shapes; residual column ``j`` may depend
+on unknown columns ``j-2..j+2`` only (wrapping around when periodic), and on ``g``; ``Rg`` may
+depend on everything.
+
+The Jacobian is held as ``bands[j, d] = dR_j / du_{j+d-2}`` (shape (n, 5, b, b)) plus the
+border ``dR/dg``, ``dRg/du``, ``dRg/dg``. It is assembled with ``jax.jvp`` by colouring: columns
+with equal colour are at least 5 apart, so one JVP per colour and block component gives all
+their blocks without overlap (5 b JVPs, never a dense Jacobian). The border comes from
+``m`` JVPs and ``m`` VJPs.
+
+The factorisation is a block LU without pivoting across blocks (partial pivoting inside each
+diagonal block), as a ``lax.scan`` over columns; global unknowns and, when periodic, the last two
+columns (which carry the wrap-around corners) form a border eliminated by a Schur complement.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+import numpy as np
+from jaxtyping import Array
+
+HALF = 2  # stencil half-width in columns
+WIDTH = 2 * HALF + 1
+
+
+def colouring(n: int, periodic: bool) -> tuple[np.ndarray, int]:
+    """Colours such that equal colours are >= 5 columns apart (cyclically if periodic)."""
+    colours = np.arange(n) % WIDTH
+    ncol = WIDTH
+    if periodic:
+        r = n % WIDTH
+        if r:
+            colours[n - r:] = WIDTH + np.arange(r)
+            ncol += r
+    return colours, ncol
+
+
+class BandedJacobian(eqx.Module, strict=True):
+    """``bands[j, d] = dR_j/du_{j+d-2}``; ``ug = dR/dg`` (n, b, m); ``gu = dRg/du`` (m, n, b);
+    ``gg = dRg/dg`` (m, m). Blocks that would reach outside a non-periodic grid are zero."""
+
+    bands: Array
+    ug: Array
+    gu: Array
+    gg: Array
+    periodic: bool = eqx.field(static=True)
+
+    @property
+    def shape(self):
+        n, _, b, _ = self.bands.shape
+        return n, b, self.gg.shape[0]
+
+
+def assemble(fn, u: Array, g: Array, args=None, *, periodic: bool = False) -> BandedJacobian:
+    """The block-banded Jacobian of ``fn(u, g, args) -> (R, Rg)`` at ``(u, g)``."""
+    n, b = u.shape
+    m = g.shape[0]
+    if n < WIDTH:
+        raise ValueError(f"need at least {WIDTH} columns, got {n}")
+    colours_np, ncol = colouring(n, periodic)
+    # The colour map enters as a traced value (not a folded constant): the seeds are built
+    # from it inside the computation.
+    colours = jax.lax.optimization_barrier(jnp.asarray(colours_np))
+    f = lambda u, g: fn(u, g, args)
+
+    def jvp_colour(c):
+        mask = (colours == c).astype(u.dtype)
+
+        def one(k):
+            tu = mask[:, None] * jax.nn.one_hot(k, b, dtype=u.dtype)[None, :]
+            _, (dR, dRg) = jax.jvp(f, (u, g), (tu, jnp.zeros_like(g)))
+            return dR
+
+        return jax.vmap(one)(jnp.arange(b))  # (b_k, n, b_r)
+
+    Y = jax.lax.map(jvp_colour, jnp.arange(ncol))  # (ncol, b_k, n, b_r)
+    j = jnp.arange(n)[:, None]
+    d = jnp.arange(WIDTH)[None, :]
+    col = j + d - HALF
+    valid = jnp.ones_like(col, bool) if periodic else (col >= 0) & (col < n)
+    col = jnp.mod(col, n)
+    picked = Y[colours[col], :, j, :]  # (n, 5, b_k, b_r)
+    bands = jnp.where(valid[:, :, None, None], jnp.swapaxes(picked, -1, -2), 0.0)
+
+    def jvp_g(k):
+        _, (dR, dRg) = jax.jvp(f, (u, g), (jnp.zeros_like(u), jax.nn.one_hot(k, m, dtype=g.dtype)))
+        return dR, dRg
+
+    (R0, Rg0), vjp = jax.vjp(f, u, g)
+    if m:
+        dR_dg, dRg_dg_cols = jax.vmap(jvp_g)(jnp.arange(m))  # (m, n, b), (m, m) [col k]
+        gu, _ = jax.vmap(lambda k: vjp((jnp.zeros_like(R0), jax.nn.one_hot(k, m, dtype=g.dtype))))(
+            jnp.arange(m))
+        ug = jnp.moveaxis(dR_dg, 0, -1)
+        gg = dRg_dg_cols.T
+    else:
+        ug = jnp.zeros((n, b, 0), u.dtype)
+        gu = jnp.zeros((0, n, b), u.dtype)
+        gg = jnp.zeros((0, 0), u.dtype)
+    return BandedJacobian(bands=bands, ug=ug, gu=gu, gg=gg, periodic=periodic)
+
+
+def to_dense(J: BandedJacobian) -> Array:
+    """The full matrix (tests and small problems only), unknowns ordered (u.ravel(), g)."""
+    n, b, m = J.shape
+    A = jnp.zeros((n, b, n, b))
+    for d in range(WIDTH):
+        cols = np.arange(n) + d - HALF
+        ok = np.ones(n, bool) if J.periodic else (cols >= 0) & (cols < n)
+        rows = np.arange(n)[ok]
+        A = A.at[rows, :, np.mod(cols[ok], n), :].add(J.bands[rows, d])
+    A = A.reshape(n * b, n * b)
+    top = jnp.concatenate([A, J.ug.reshape(n * b, m)], axis=1)
+    bottom = jnp.concatenate([J.gu.reshape(m, n * b), J.gg], axis=1)
+    return jnp.concatenate([top, bottom], axis=0)
+
+
+def matvec(J: BandedJacobian, x: Array, y: Array) -> tuple[Array, Array]:
+    """``J @ (x, y)`` with ``x`` (n, b), ``y`` (m,)."""
+    n = x.shape[0]
+    cols = jnp.arange(n)[:, None] + jnp.arange(WIDTH)[None, :] - HALF
+    valid = jnp.ones_like(cols, bool) if J.periodic else (cols >= 0) & (cols < n)
+    xs = jnp.where(valid[..., None], x[jnp.mod(cols, n)], 0.0)  # (n, 5, b)
+    R = jnp.einsum("jdrk,jdk->jr", J.bands, xs) + J.ug @ y
+    Rg = jnp.einsum("mjb,jb->m", J.gu, x) + J.gg @ y
+    return R, Rg
+
+
+# --------------------------------------------------------------------------- block LU
+
+
+class _BandLU(eqx.Module, strict=True):
+    """Block LU ``A = L U`` of a non-periodic block-banded matrix (half-width 2).
+
+    ``L`` is block unit-lower with ``L_{ik} = A''_{ik} A''_{kk}^{-1}``; ``U`` is block upper
+    with the eliminated blocks ``A''_{kj}``; the diagonal blocks ``A''_{kk}`` are held as
+    LU factors with partial pivoting.
+    """
+
+    lu: Array  # (n, b, b) packed LU of the diagonal blocks A''_kk
+    piv: Array  # (n, b)
+    upper: Array  # (n, 2, b, b): A''_{k,k+1}, A''_{k,k+2}
+    lower: Array  # (n, 2, b, b): L_{k+1,k}, L_{k+2,k}
+
+
+def _band_factor(bands: Array) -> _BandLU:
+    n, _, b, _ = bands.shape
+    eye = jnp.eye(b, dtype=bands.dtype)
+    # two padding rows with identity diagonals keep the scan uniform at the end
+    pad = jnp.zeros((2, WIDTH, b, b), bands.dtype).at[:, HALF].set(eye)
+    A = jnp.concatenate([bands, pad], axis=0)
+
+    def step(carry, k):
+        rowk, rowk1 = carry  # row k: cols k..k+2 (3 blocks); row k+1: cols k..k+3 (4)
+        lu, piv = jsl.lu_factor(rowk[0])
+
+        def right_inv(M):  # M A''_kk^{-1}
+            return jsl.lu_solve((lu, piv), M.T, trans=1).T
+
+        L1 = right_inv(rowk1[0])
+        row2 = A[k + 2]  # untouched so far: cols k..k+4
+        L2 = right_inv(row2[0])
+        new_k = jnp.stack([rowk1[1] - L1 @ rowk[1], rowk1[2] - L1 @ rowk[2], rowk1[3]])
+        new_k1 = jnp.stack([row2[1] - L2 @ rowk[1], row2[2] - L2 @ rowk[2], row2[3], row2[4]])
+        return (new_k, new_k1), (lu, piv, rowk[1:], jnp.stack([L1, L2]))
+
+    init = (A[0, HALF:], A[1, HALF - 1:])
+    _, (lu, piv, upper, lower) = jax.lax.scan(step, init, jnp.arange(n))
+    return _BandLU(lu=lu, piv=piv, upper=upper, lower=lower)
+
+
+def _prev(arr, k, lag, slot):
+    """``arr[k - lag, slot]``, or zeros before the first column."""
+    return jnp.where(k >= lag, arr[jnp.maximum(k - lag, 0), slot], 0.0)
+
+
+def _band_solve(F: _BandLU, rhs: Array) -> Array:
+    """Solve ``A x = rhs``; rhs (n, b) or (n, b, k)."""
+    n = F.piv.shape[0]
+    vec = rhs.ndim == 2
+    r = rhs[..., None] if vec else rhs
+    zero = jnp.zeros_like(r[0])
+
+    def fwd(carry, k):  # L z = r
+        z1, z2 = carry  # z_{k-1}, z_{k-2}
+        z = r[k] - _prev(F.lower, k, 1, 0) @ z1 - _prev(F.lower, k, 2, 1) @ z2
+        return (z, z1), z
+
+    _, z = jax.lax.scan(fwd, (zero, zero), jnp.arange(n))
+
+    def bwd(carry, k):  # U x = z
+        x1, x2 = carry  # x_{k+1}, x_{k+2}
+        v = z[k] - F.upper[k, 0] @ x1 - F.upper[k, 1] @ x2
+        x = jsl.lu_solve((F.lu[k], F.piv[k]), v)
+        return (x, x1), x
+
+    _, x = jax.lax.scan(bwd, (zero, zero), jnp.arange(n), reverse=True)
+    return x[..., 0] if vec else x
+
+
+def _band_solve_transpose(F: _BandLU, rhs: Array) -> Array:
+    """Solve ``A^T x = rhs`` with the same factors: ``U^T w = rhs``, then ``L^T x = w``."""
+    n = F.piv.shape[0]
+    vec = rhs.ndim == 2
+    r = rhs[..., None] if vec else rhs
+    zero = jnp.zeros_like(r[0])
+
+    def fwd(carry, k):
+        w1, w2 = carry
+        U1 = _prev(F.upper, k, 1, 0)  # A''_{k-1,k}
+        U2 = _prev(F.upper, k, 2, 1)  # A''_{k-2,k}
+        v = r[k] - U1.T @ w1 - U2.T @ w2
+        w = jsl.lu_solve((F.lu[k], F.piv[k]), v, trans=1)
+        return (w, w1), w
+
+    _, w = jax.lax.scan(fwd, (zero, zero), jnp.arange(n))
+
+    def bwd(carry, k):
+        x1, x2 = carry
+        x = w[k] - F.lower[k, 0].T @ x1 - F.lower[k, 1].T @ x2
+        return (x, x1), x
+
+    _, x = jax.lax.scan(bwd, (zero, zero), jnp.arange(n), reverse=True)
+    return x[..., 0] if vec else x
+
+
+# --------------------------------------------------------------------------- bordered
+
+
+class Factorization(eqx.Module, strict=True):
+    """Factors of a :class:`BandedJacobian`, for repeated solves and transpose solves.
+
+    The banded part covers columns ``0..n_int-1`` (all columns, or all but the last two when
+    periodic); the border (the last two columns when periodic, then the globals) is
+    eliminated through its Schur complement ``S = D - C A^{-1} B``.
+    """
+
+    band: _BandLU
+    B: Array  # (n_int, b, s): interior rows, border columns
+    C: Array  # (s, n_int, b): border rows, interior columns
+    AinvB: Array  # (n_int, b, s)
+    S_lu: Array
+    S_piv: Array
+    n: int = eqx.field(static=True)
+    b: int = eqx.field(static=True)
+    m: int = eqx.field(static=True)
+    periodic: bool = eqx.field(static=True)
+
+
+def _split(J: BandedJacobian):
+    """Interior band, border columns B, border rows C and corner D."""
+    n, b, m = J.shape
+    if not J.periodic:
+        return J.bands, J.ug, J.gu, J.gg
+    ni = n - 2
+    dense_rows = []  # the last two rows as dense rows over all n columns
+    # interior band: rows 0..ni-1, couplings to columns >= ni (wrap or not) move into B
+    cols = np.arange(ni)[:, None] + np.arange(WIDTH)[None, :] - HALF
+    colm = np.mod(cols, n)
+    inside = colm < ni
+    # blocks inside stay (their relative offset is unchanged for rows whose stencil does not
+    # wrap into 0..ni-1 from the far side; rows 0, 1 reach n-2, n-1 which are border)
+    bands = jnp.where(jnp.asarray(inside)[:, :, None, None], J.bands[:ni], 0.0)
+    Bcols = []
+    for c in (n - 2, n - 1):
+        sel = jnp.asarray(colm == c)
+        Bcols.append(jnp.einsum("jd,jdrk->jrk", sel.astype(J.bands.dtype), J.bands[:ni]))
+    B = jnp.concatenate(Bcols + [J.ug[:ni]], axis=2) if m else jnp.concatenate(Bcols, axis=2)
+    for rr in (n - 2, n - 1):
+        row = jnp.zeros((b, n, b), J.bands.dtype)
+        for d in range(WIDTH):
+            row = row.at[:, (rr + d - HALF) % n, :].add(J.bands[rr, d])
+        dense_rows.append(row)
+    rows = jnp.concatenate(dense_rows, axis=0)  # (2b, n, b)
+    C = jnp.concatenate([rows[:, :ni], J.gu[:, :ni]], axis=0)
+    D_top = jnp.concatenate([rows[:, ni:].reshape(2 * b, 2 * b), J.ug[ni:].reshape(2 * b, m)], 1)
+    D_bot = jnp.concatenate([J.gu[:, ni:].reshape(m, 2 * b), J.gg], axis=1)
+    D = jnp.concatenate([D_top, D_bot], axis=0)
+    return bands, B, C, D
+
+
+def factor(J: BandedJacobian) -> Factorization:
+    """Factor a block-banded (bordered, possibly periodic) Jacobian."""
+    n, b, m = J.shape
+    bands, B, C, D = _split(J)
+    band = _band_factor(bands)
+    s = D.shape[0]
+    AinvB = _band_solve(band, B) if s else B
+    S = D - jnp.einsum("sjb,jbt->st", C, AinvB)
+    S_lu, S_piv = jsl.lu_factor(S) if s else (S, jnp.zeros((0,), jnp.int32))
+    return Factorization(band=band, B=B, C=C, AinvB=AinvB, S_lu=S_lu, S_piv=S_piv, n=n, b=b,
+                         m=m, periodic=J.periodic)
+
+
+def _to_interior(F: Factorization, x: Array, y: Array):
+    if F.periodic:
+        return x[:-2], jnp.concatenate([x[-2:].reshape(-1), y])
+    return x, y
+
+
+def _from_interior(F: Factorization, xi: Array, t: Array):
+    if F.periodic:
+        return jnp.concatenate([xi, t[: 2 * F.b].reshape(2, F.b)], axis=0), t[2 * F.b:]
+    return xi, t
+
+
+def solve(F: Factorization, r: Array, rg: Array) -> tuple[Array, Array]:
+    """Solve ``J (x, y) = (r, rg)`` with the factors (``r`` (n, b), ``rg`` (m,))."""
+    ri, rs = _to_interior(F, r, rg)
+    z = _band_solve(F.band, ri)
+    if rs.shape[0] == 0:
+        return _from_interior(F, z, rs)
+    t = jsl.lu_solve((F.S_lu, F.S_piv), rs - jnp.einsum("sjb,jb->s", F.C, z))
+    xi = z - F.AinvB @ t
+    return _from_interior(F, xi, t)
+
+
+def solve_transpose(F: Factorization, r: Array, rg: Array) -> tuple[Array, Array]:
+    """Solve ``J^T (x, y) = (r, rg)`` with the same factors."""
+    ri, rs = _to_interior(F, r, rg)
+    if rs.shape[0] == 0:
+        return _from_interior(F, _band_solve_transpose(F.band, ri), rs)
+    # [[A^T, C^T], [B^T, D^T]]: Schur complement S^T = D^T - B^T A^{-T} C^T
+    w = _band_solve_transpose(F.band, ri)
+    t = jsl.lu_solve((F.S_lu, F.S_piv), rs - jnp.einsum("jbs,jb->s", F.AinvB, ri), trans=1)
+    xi = w - _band_solve_transpose(F.band, jnp.einsum("sjb,s->jb", F.C, t))
+    return _from_interior(F, xi, t)

@@ -1,0 +1,112 @@
+"""Block-banded Jacobians by colouring and the block LU: against dense jax.jacfwd and dense
+solves on residuals with every coupling a thread residual has (surface unknown per column,
+mapping terms, parities, periodic wrap, global unknowns)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxvisco import _banded as bd
+from jaxvisco import _grid as g
+
+N_ETA = 5
+
+
+def thread_like_residual(grid, periodic):
+    """Two fields on (xi, eta) plus a surface height h per column and one global p:
+    nonlinear, mapped (r = h eta), FD4 in xi with parities, Chebyshev in eta, and a
+    volume-like global row."""
+    par = "even"
+
+    def fn(u, gl, args):
+        n = grid.n_xi
+        f1 = u[:, :N_ETA]
+        f2 = u[:, N_ETA:2 * N_ETA]
+        h = u[:, -1]
+        H = jnp.broadcast_to(h[:, None], f1.shape) * jnp.asarray(grid.eta)[None, :] + 1.0
+        m = g.metric(H, jnp.broadcast_to(jnp.asarray(grid.xi)[:, None], f1.shape), grid) \
+            if not periodic else None
+        d1 = g.d_xi(f1 * f2, grid, parity=par) + g.d2_xi(jnp.sin(f1), grid, parity=par)
+        d2 = g.d_eta(f2**2, grid) * H + g.d_xi_eta(f1, grid, parity="odd" if not periodic else par)
+        if m is not None:
+            d2 = d2 + g.d_r(f2, m, grid) * f1
+        rh = g.d2_xi(h, grid, parity=par) + h**3 + f1[:, -1] * gl[0] + f2[:, 0]
+        R = jnp.concatenate([d1 + gl[0] * f2, d2, rh[:, None]], axis=1)
+        Rg = jnp.stack([jnp.sum(h**2 * f1[:, 0]) + gl[0] ** 2])
+        del n, args
+        return R, Rg
+
+    return fn
+
+
+def _random_point(n, b, seed=0):
+    rng = np.random.default_rng(seed)
+    return jnp.asarray(0.3 * rng.standard_normal((n, b))), jnp.asarray([0.7])
+
+
+def _dense_jacobian(fn, u, gl):
+    def flat(z):
+        uu = z[: u.size].reshape(u.shape)
+        R, Rg = fn(uu, z[u.size:], None)
+        return jnp.concatenate([R.ravel(), Rg])
+
+    return jax.jit(jax.jacfwd(flat))(jnp.concatenate([u.ravel(), gl]))
+
+
+@pytest.mark.parametrize("n, periodic", [(11, False), (12, True), (10, True), (13, False)])
+def test_structured_jacobian_equals_dense(n, periodic):
+    grid = g.Grid(n, N_ETA, periodic=periodic)
+    fn = thread_like_residual(grid, periodic)
+    u, gl = _random_point(n, 2 * N_ETA + 1)
+    J = jax.jit(lambda u, gl: bd.assemble(fn, u, gl, periodic=periodic))(u, gl)
+    dense = _dense_jacobian(fn, u, gl)
+    rel = jnp.max(jnp.abs(bd.to_dense(J) - dense)) / jnp.max(jnp.abs(dense))
+    assert float(rel) < 1e-12
+    # the band really is the pattern: nothing outside +-2 columns in the dense Jacobian
+    x = jnp.asarray(np.random.default_rng(1).standard_normal(u.shape))
+    y = jnp.asarray([0.3])
+    R, Rg = bd.matvec(J, x, y)
+    ref = dense @ jnp.concatenate([x.ravel(), y])
+    np.testing.assert_allclose(jnp.concatenate([R.ravel(), Rg]), ref, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("n, periodic, m", [(11, False, 1), (13, False, 0), (12, True, 1),
+                                            (11, True, 0)])
+def test_block_lu_solves_to_roundoff(n, periodic, m):
+    grid = g.Grid(n, N_ETA, periodic=periodic)
+    b = 2 * N_ETA + 1
+    fn0 = thread_like_residual(grid, periodic)
+    if m == 0:
+        fn = lambda u, gl, args: (fn0(u, jnp.asarray([0.7]), args)[0] + 5.0 * u, jnp.zeros(0))
+        gl = jnp.zeros(0)
+    else:
+        fn = lambda u, gl, args: (fn0(u, gl, args)[0] + 5.0 * u, fn0(u, gl, args)[1])
+        gl = jnp.asarray([0.7])
+    u, _ = _random_point(n, b)
+    J = jax.jit(lambda u, gl: bd.assemble(fn, u, gl, periodic=periodic))(u, gl)
+    F = jax.jit(bd.factor)(J)
+    A = np.asarray(bd.to_dense(J))
+    rng = np.random.default_rng(2)
+    r, rg = jnp.asarray(rng.standard_normal((n, b))), jnp.asarray(rng.standard_normal(m))
+    rhs = np.concatenate([np.asarray(r).ravel(), np.asarray(rg)])
+    cond = np.linalg.cond(A)
+    for solver, M in ((bd.solve, A), (bd.solve_transpose, A.T)):
+        x, y = solver(F, r, rg)
+        z = np.concatenate([np.asarray(x).ravel(), np.asarray(y)])
+        ref = np.linalg.solve(M, rhs)
+        # backward-stable solves: error <= cond * eps * a modest growth factor
+        assert np.max(np.abs(z - ref)) / np.max(np.abs(ref)) < 1e3 * cond * np.finfo(float).eps
+        assert np.max(np.abs(M @ z - rhs)) < 1e-10 * np.max(np.abs(rhs)) * max(1, cond / 1e3)
+
+
+def test_colouring_separates_columns():
+    for n in range(5, 23):
+        for periodic in (False, True):
+            c, ncol = bd.colouring(n, periodic)
+            for i in range(n):
+                for j in range(i + 1, n):
+                    dist = min(j - i, n - (j - i)) if periodic else j - i
+                    if c[i] == c[j]:
+                        assert dist >= 5
+            assert ncol <= 9
