@@ -1,0 +1,151 @@
+"""Newton's method on block-banded residuals, differentiable by the implicit function theorem.
+
+``newton_solve(fn, u0, g0, args)`` solves ``fn(u, g, args) = (0, 0)`` where ``fn`` has the
+column structure of :mod:`jaxvisco._banded`. Each iteration solves ``J delta = -F`` with the
+block LU of the structured Jacobian, then takes the largest step ``alpha`` in ``1, 1/2, ...``
+that reduces ``|F|`` (backtracking damping, up to ``max_halvings``).
+
+- ``chord=False``: full Newton, refactor every iteration (quadratic convergence).
+- ``chord=True``: modified Newton that keeps the factors while the residual contracts,
+  ``|F_k| / |F_{k-1}| < contraction``, and refactors otherwise (linear convergence, far fewer
+  factorizations). Factors may also be passed in (``factors=``) to reuse them across calls.
+
+Convergence: ``|delta| <= atol + rtol |u|`` (RMS norms over all unknowns) and
+``|F| <= ftol``. The result is a code (``RESULTS``), never an exception inside jit;
+``throw=True`` raises a clear error outside jit.
+
+Derivatives: the returned solution is ``u* - J^{-1} F(u*, args)`` with ``u*`` and the factors
+of ``J`` held constant. Its value is ``u*`` to round-off and its derivative with respect to
+``args`` is ``-J^{-1} dF/dargs``: the implicit function theorem; in reverse mode JAX
+transposes the block solve, i.e. a transpose solve with the same factors. ``J`` is factored
+afresh at the solution for this (one factorization more than ``factorizations`` counts).
+Newton's iterations are never differentiated.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array
+
+from . import _banded as bd
+
+RESULTS = {0: "successful", 1: "maximum number of Newton iterations reached",
+           2: "non-finite residual or step (diverged)", 3: "line search failed to reduce |F|"}
+SUCCESS, MAX_STEPS, DIVERGED, LINESEARCH = 0, 1, 2, 3
+
+
+class NewtonSolution(eqx.Module, strict=True):
+    """``u``, ``g``; ``result`` (see ``RESULTS``); ``iterations``; ``factorizations``; the
+    RMS residual after each iteration in ``history`` (NaN past the last); ``factors`` of the
+    last Jacobian (for reuse)."""
+
+    u: Array
+    g: Array
+    result: Array
+    iterations: Array
+    factorizations: Array
+    history: Array
+    factors: bd.Factorization
+
+
+def _rms(a, b):
+    n = a.size + b.size
+    return jnp.sqrt((jnp.sum(a**2) + jnp.sum(b**2)) / n)
+
+
+def _factor_at(fn, u, g, args, periodic):
+    return bd.factor(bd.assemble(fn, u, g, args, periodic=periodic))
+
+
+def _iterate(fn, u0, g0, args, periodic, rtol, atol, ftol, max_steps, chord, contraction,
+             max_halvings, factors):
+    F0 = fn(u0, g0, args)
+    f0 = _rms(*F0)
+    have = factors is not None
+    fac0 = factors if have else _factor_at(fn, u0, g0, args, periodic)
+    hist0 = jnp.full((max_steps,), jnp.nan, u0.dtype)
+
+    def cond(s):
+        k, _, _, _, _, _, _, done, _, _ = s
+        return (k < max_steps) & ~done
+
+    def body(s):
+        k, u, g, R, fnorm, fac, nfac, done, code, hist = s
+        dx, dy = bd.solve(fac, -R[0], -R[1])
+        finite = jnp.all(jnp.isfinite(dx)) & jnp.all(jnp.isfinite(dy))
+
+        def trial(alpha):
+            un, gn = u + alpha * dx, g + alpha * dy
+            Rn = fn(un, gn, args)
+            return un, gn, Rn, _rms(*Rn)
+
+        def ls_cond(c):
+            j, alpha, _, _, _, fn_new = c
+            return (j < max_halvings) & ~(fn_new < (1 - 1e-4 * alpha) * fnorm) & ~(fnorm == 0)
+
+        def ls_body(c):
+            j, alpha, _, _, _, _ = c
+            alpha = alpha / 2
+            return (j + 1, alpha) + trial(alpha)
+
+        first = (0, jnp.asarray(1.0, u.dtype)) + trial(1.0)
+        _, alpha, un, gn, Rn, fnew = jax.lax.while_loop(ls_cond, ls_body, first)
+        reduced = (fnew < (1 - 1e-4 * alpha) * fnorm) | (fnorm == 0)
+        # a full step that does not reduce |F| is still taken when it is tiny (round-off)
+        step = alpha * _rms(dx, dy)
+        small = step <= atol + rtol * _rms(u, g)
+        ok = finite & jnp.isfinite(fnew)
+        accept = ok & (reduced | small)
+        u1 = jnp.where(accept, un, u)
+        g1 = jnp.where(accept, gn, g)
+        R1 = jax.tree_util.tree_map(lambda a, b: jnp.where(accept, a, b), Rn, R)
+        f1 = jnp.where(accept, fnew, fnorm)
+        converged = accept & small & (f1 <= ftol)
+        failed = ~ok | (~accept & ~small)
+        code1 = jnp.where(converged, SUCCESS, jnp.where(~ok, DIVERGED,
+                                                        jnp.where(failed, LINESEARCH, code)))
+        refactor = ~converged & ~failed & ((not chord) | (f1 > contraction * fnorm))
+        fac1 = jax.lax.cond(refactor, lambda: _factor_at(fn, u1, g1, args, periodic),
+                            lambda: fac)
+        hist = hist.at[k].set(f1)
+        return (k + 1, u1, g1, R1, f1, fac1, nfac + refactor.astype(jnp.int32),
+                converged | failed, code1, hist)
+
+    init = (jnp.asarray(0), u0, g0, F0, f0, fac0, jnp.asarray(0 if have else 1), jnp.asarray(False),
+            jnp.asarray(MAX_STEPS), hist0)
+    k, u, g, _, _, fac, nfac, _, code, hist = jax.lax.while_loop(cond, body, init)
+    return u, g, code, k, nfac, hist, fac
+
+
+def newton_solve(fn, u0: Array, g0: Array, args=None, *, periodic: bool = False,
+                 rtol: float = 1e-10, atol: float = 1e-12, ftol: float = 1e-9,
+                 max_steps: int = 30, chord: bool = False, contraction: float = 0.3,
+                 max_halvings: int = 8, factors: bd.Factorization | None = None,
+                 throw: bool = False) -> NewtonSolution:
+    """Solve ``fn(u, g, args) = 0`` (see the module docstring for the options)."""
+    frozen_args = jax.lax.stop_gradient(args)
+    u_s, g_s, code, k, nfac, hist, fac = _iterate(
+        fn, jax.lax.stop_gradient(u0), jax.lax.stop_gradient(g0), frozen_args, periodic,
+        rtol, atol, ftol, max_steps, chord, contraction, max_halvings,
+        None if factors is None else jax.lax.stop_gradient(factors))
+    if throw:
+        code = eqx.error_if(code, code != SUCCESS,
+                            "Newton's method failed: diverged, stalled or out of iterations "
+                            "(see jaxvisco._newton.RESULTS for the result code)")
+    u, g = _implicit_step(fn, u_s, g_s, args, periodic)
+    return NewtonSolution(u=u, g=g, result=code, iterations=k, factorizations=nfac,
+                          history=hist, factors=fac)
+
+
+def _implicit_step(fn, u_s, g_s, args, periodic):
+    """``x* - J^{-1} F(x*, args)`` with x* and J constant: value x*, derivative by the IFT."""
+    # Fresh factors at the solution: the iteration's last factors belong to an earlier
+    # iterate (and are stale in chord mode), which would make the derivative inexact.
+    u_s, g_s = jax.lax.stop_gradient((u_s, g_s))
+    J = jax.lax.stop_gradient(bd.assemble(fn, u_s, g_s, args, periodic=periodic))
+    fac = bd.factor(J)
+    R = fn(u_s, g_s, args)
+    # The solve is linear in R with constant factors: forward mode differentiates it
+    # directly, reverse mode transposes the same triangular solves on the same factors.
+    du, dg = bd.solve(fac, R[0], R[1])
+    return u_s - du, g_s - dg

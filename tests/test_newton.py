@@ -1,0 +1,82 @@
+"""Newton on a structured residual: quadratic (full) and linear (chord) convergence, result
+codes, and implicit-function-theorem derivatives against central differences."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import central_difference
+
+from jaxvisco import _grid as g
+from jaxvisco import _newton as nt
+
+GRID = g.Grid(21, 7)
+
+
+def bratu(u, gl, lam):
+    """d2u/dxi2 + 4 d2u/deta2 + lam exp(u) = p, du/deta = 0 at eta = 0, u = 0 at eta = 1,
+    mirror ends in xi, and the global p fixed by mean(u) = 0.05."""
+    lap = g.d2_xi(u, GRID) + 4 * g.d2_eta(u, GRID) + lam * jnp.exp(u) - gl[0]
+    R = lap.at[:, 0].set(g.d_eta(u, GRID)[:, 0]).at[:, -1].set(u[:, -1])
+    return R, jnp.stack([jnp.mean(u) - 0.05])
+
+
+def solve(lam, **kw):
+    return nt.newton_solve(bratu, jnp.zeros((21, 7)), jnp.zeros(1), lam, **kw)
+
+
+def test_full_newton_converges_quadratically():
+    sol = solve(1.5)
+    assert int(sol.result) == nt.SUCCESS
+    e = np.asarray(sol.history)[: int(sol.iterations)]
+    e = e[(e > 1e-11) & (e < 1e-1)]
+    assert len(e) >= 2
+    # quadratic: log e_{k+1} / log e_k -> 2
+    assert np.all(np.log(e[1:]) / np.log(e[:-1]) > 1.7)
+
+
+def test_chord_converges_linearly_with_fewer_factorizations():
+    full = solve(1.5)
+    chord = solve(1.5, chord=True, contraction=0.5)
+    assert int(chord.result) == nt.SUCCESS
+    assert int(chord.factorizations) < int(chord.iterations)
+    assert int(chord.iterations) > int(full.iterations)
+    e = np.asarray(chord.history)[: int(chord.iterations)]
+    e = e[e > 1e-11]
+    ratios = e[1:] / e[:-1]
+    assert np.all(ratios < 1.0) and np.max(ratios[1:]) > 1e-3  # linear, not quadratic
+    np.testing.assert_allclose(chord.u, full.u, atol=1e-10)
+
+
+def no_root(u, gl, args):
+    """u^2 + 1 = 0 has no real root: Newton must fail, with a code, not an exception."""
+    return u**2 + 1.0 + 0.0 * g.d2_xi(u, GRID), gl - 1.0
+
+
+def test_failure_is_a_result_code_and_throw_raises():
+    u0 = jnp.full((21, 7), 0.5)
+    bad = nt.newton_solve(no_root, u0, jnp.zeros(1), None, max_steps=12)
+    assert int(bad.result) in (nt.MAX_STEPS, nt.DIVERGED, nt.LINESEARCH)
+    assert np.all(np.isfinite(np.asarray(bad.u)))  # the last accepted iterate is kept
+    with pytest.raises(Exception, match="Newton"):
+        jax.block_until_ready(
+            nt.newton_solve(no_root, u0, jnp.zeros(1), None, max_steps=12, throw=True).u)
+
+
+def test_implicit_derivatives_match_central_differences():
+    def objective(lam):
+        sol = solve(lam)
+        return jnp.sum(sol.u**2) + sol.g[0]
+
+    lam0 = 1.2
+    fd = central_difference(lambda s: float(objective(lam0 + s)), 0.0, 1e-5)
+    assert float(jax.grad(objective)(lam0)) == pytest.approx(fd, rel=1e-6)
+    assert float(jax.jacfwd(objective)(lam0)) == pytest.approx(fd, rel=1e-6)
+
+
+def test_chord_derivatives_are_exact_too():
+    def objective(lam):
+        return jnp.sum(solve(lam, chord=True, contraction=0.5).u ** 3)
+
+    fd = central_difference(lambda s: float(objective(1.2 + s)), 0.0, 1e-5)
+    assert float(jax.grad(objective)(1.2)) == pytest.approx(fd, rel=1e-6)
