@@ -14,8 +14,9 @@ which is exact for quadratics in t on any step sequence; the first step is BDF1
 fails is rejected and retried with ``dt * shrink`` down to ``dt_min``; with ``rtol`` set, the
 local error estimate ``(2/11) |u_{n+1} - u_pred|`` (``u_pred`` the quadratic extrapolation
 through the last three accepted states, the Milne device; 2/11 is exact for constant steps)
-controls ``dt`` as well, ``dt <- dt * clip(0.9 err^(-1/3), 0.2, 2)``. ``events`` are predicates ``f(t, u, g) -> bool``
-that stop the run. Everything computed before a stop is kept in the returned history.
+controls ``dt`` as well, ``dt <- dt * clip(0.9 err^(-1/3), 0.2, 2)``. ``events`` are
+predicates ``f(t, u, g) -> bool`` that stop the run. Everything computed before a stop is
+kept in the returned history.
 
 :func:`integrate_fixed` runs ``n_steps`` equal steps inside ``lax.scan`` with
 ``jax.checkpoint`` per step: differentiable end to end (each Newton solve by the implicit
@@ -28,7 +29,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array
 
 from ._newton import SUCCESS, newton_solve
 
