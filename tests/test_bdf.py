@@ -69,8 +69,11 @@ def _run(dt, t_end=0.8):
 
 
 def test_second_order_on_moving_mapped_domain():
+    # Against the same spatial discretisation at dt/8 of the finest step, so only the time
+    # error is measured. The asymptotic range: at dt = 0.1 the error ratio is still 2.85
+    # (BDF1 start, pre-asymptotic); from 0.05 down the ratios are 3.71 and 3.93.
     ref = _run(0.8 / 512).u[-1]
-    dts = [0.8 / 8, 0.8 / 16, 0.8 / 32, 0.8 / 64]
+    dts = [0.8 / 16, 0.8 / 32, 0.8 / 64]
     errs = [np.max(np.abs(_run(dt).u[-1] - ref)) for dt in dts]
     order = np.polyfit(np.log(dts), np.log(errs), 1)[0]
     assert order == pytest.approx(2.0, abs=0.2)
