@@ -92,8 +92,8 @@ def assemble(fn, u: Array, g: Array, args=None, *, periodic: bool = False) -> Ba
         _, (dR, dRg) = jax.jvp(f, (u, g), (jnp.zeros_like(u), jax.nn.one_hot(k, m, dtype=g.dtype)))
         return dR, dRg
 
-    (R0, Rg0), vjp = jax.vjp(f, u, g)
     if m:
+        (R0, _), vjp = jax.vjp(f, u, g)
         dR_dg, dRg_dg_cols = jax.vmap(jvp_g)(jnp.arange(m))  # (m, n, b), (m, m) [col k]
         gu, _ = jax.vmap(lambda k: vjp((jnp.zeros_like(R0), jax.nn.one_hot(k, m, dtype=g.dtype))))(
             jnp.arange(m))

@@ -142,8 +142,7 @@ def _implicit_step(fn, u_s, g_s, args, periodic):
     # Fresh factors at the solution: the iteration's last factors belong to an earlier
     # iterate (and are stale in chord mode), which would make the derivative inexact.
     u_s, g_s = jax.lax.stop_gradient((u_s, g_s))
-    J = jax.lax.stop_gradient(bd.assemble(fn, u_s, g_s, args, periodic=periodic))
-    fac = bd.factor(J)
+    fac = jax.lax.stop_gradient(_factor_at(fn, u_s, g_s, args, periodic))
     R = fn(u_s, g_s, args)
     # The solve is linear in R with constant factors: forward mode differentiates it
     # directly, reverse mode transposes the same triangular solves on the same factors.
