@@ -121,8 +121,11 @@ def newton_solve(fn, u0: Array, g0: Array, args=None, *, periodic: bool = False,
                  rtol: float = 1e-10, atol: float = 1e-12, ftol: float = 1e-9,
                  max_steps: int = 30, chord: bool = False, contraction: float = 0.3,
                  max_halvings: int = 8, factors: bd.Factorization | None = None,
-                 throw: bool = False) -> NewtonSolution:
-    """Solve ``fn(u, g, args) = 0`` (see the module docstring for the options)."""
+                 throw: bool = False, implicit: bool = True) -> NewtonSolution:
+    """Solve ``fn(u, g, args) = 0`` (see the module docstring for the options).
+
+    ``implicit=False`` skips the implicit-function step (and its extra factorization): the
+    solution then carries no derivative with respect to ``args``."""
     frozen_args = jax.lax.stop_gradient(args)
     u_s, g_s, code, k, nfac, hist, fac = _iterate(
         fn, jax.lax.stop_gradient(u0), jax.lax.stop_gradient(g0), frozen_args, periodic,
@@ -132,7 +135,10 @@ def newton_solve(fn, u0: Array, g0: Array, args=None, *, periodic: bool = False,
         code = eqx.error_if(code, code != SUCCESS,
                             "Newton's method failed: diverged, stalled or out of iterations "
                             "(see jaxvisco._newton.RESULTS for the result code)")
-    u, g = _implicit_step(fn, u_s, g_s, args, periodic)
+    if implicit:
+        u, g = _implicit_step(fn, u_s, g_s, args, periodic)
+    else:
+        u, g = u_s, g_s
     return NewtonSolution(u=u, g=g, result=code, iterations=k, factorizations=nfac,
                           history=hist, factors=fac)
 
