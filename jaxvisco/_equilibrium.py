@@ -1,0 +1,569 @@
+"""Elastic equilibrium of the capillary thread (Section IV.A of the paper), in the
+Lagrangian description, for any energy W of the material core.
+
+Contract:
+
+- Reference state ``R = h0(xi) eta``, ``Z = xi``, ``h0 = 1 - eps cos(xi/2)`` (eq. h0) on
+  ``xi in [0, 2 pi]`` (mirror planes at both ends: z = 0 the neck, z = 2 pi the bulge) and
+  ``eta in [0, 1]`` (Chebyshev points; eta = 0 the axis, eta = 1 the surface).
+- Unknowns: the current positions ``r = f(xi, eta)``, ``z = g(xi, eta)`` at every node, and
+  the pressure ``p`` on the interior eta nodes only (a polynomial of degree n_eta - 3 in eta,
+  the P_N - P_{N-2} pairing: with pressure on all Gauss-Lobatto nodes the mode
+  ``1 - (-1)^N T_N`` has zero derivative at every interior node and zero surface value, so it
+  would be invisible to every equation).
+- Energy ``W = G w(B)`` with ``B = F F^T`` (eq. true) and ``w`` the given energy (unit
+  modulus), so the first Piola-Kirchhoff stress ``P = dW/dF - (p + G c) cof F`` comes from
+  ``jax.grad``; ``c`` removes w's isotropic reference stress so that for neo-Hookean
+  ``sigma = G (B - I) - p I`` is eq. neohookstress.
+- Rows: at interior eta nodes incompressibility ``det F = 1`` (eq. incompr) and the two
+  components of ``Div P = 0`` in reference cylindrical coordinates (eq. NS with v = 0,
+  pulled back), with the second derivatives of r, z entering through the chain rule
+  (``jax.jvp`` of the pointwise P) so that every row reaches only 2 columns either side;
+  on the axis ``r = 0`` and ``dz/deta = 0`` (regularity); on the surface the normal and
+  tangential components of ``n . sigma = -kappa n`` (eq. stress_bc, eq. kappa) with
+  ``sigma = P F^T / J``. At the mirror ends z-rows are ``z = Z``.
+- Volume: ``r |J_cur| = R |J_ref|`` holds at every interior node, so the volume by Gregory
+  (xi) x Fejer's second rule (interior eta nodes) is conserved to round-off.
+"""
+
+import math
+import time
+from collections.abc import Callable, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array
+
+from . import _grid as gr
+from . import _newton as nw
+from ._config import ensure_x64
+from ._material import AbstractEnergy, NeoHookean
+from ._validate import check
+
+# --------------------------------------------------------------------------- eta tools
+
+
+def fejer2_weights(n: int) -> np.ndarray:
+    """Fejer's second rule on the interior Chebyshev points ``chebyshev_points(n)[1:-1]``
+    for ``int_0^1``: exact for polynomials of degree n - 3 (n - 2 when n is odd)."""
+    N = n - 1
+    theta = np.pi * np.arange(1, N) / N
+    j = np.arange(1, N // 2 + 1)
+    s = np.sin(np.outer(theta, 2 * j - 1)) / (2 * j - 1)
+    w = 4 * np.sin(theta) / N * s.sum(axis=1)
+    return 0.5 * w
+
+
+def _barycentric(x: np.ndarray):
+    w = np.array([1.0 / np.prod(x[j] - np.delete(x, j)) for j in range(len(x))])
+    return w
+
+
+def interior_matrices(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """For a polynomial given at the interior Chebyshev points: its eta-derivative at those
+    points (n-2, n-2) and its values at all n points (n, n-2)."""
+    eta = gr.chebyshev_points(n)
+    x = eta[1:-1]
+    w = _barycentric(x)
+    m = len(x)
+    D = np.zeros((m, m))
+    for i in range(m):
+        for j in range(m):
+            if i != j:
+                D[i, j] = (w[j] / w[i]) / (x[i] - x[j])
+        D[i, i] = -D[i].sum()
+    E = np.zeros((n, m))
+    for k, e in enumerate(eta):
+        hit = np.isclose(e, x, rtol=0, atol=1e-15)
+        if hit.any():
+            E[k, np.argmax(hit)] = 1.0
+        else:
+            c = w / (e - x)
+            E[k] = c / c.sum()
+    return D, E
+
+
+# --------------------------------------------------------------------------- the problem
+
+
+class Thread(eqx.Module, strict=True):
+    """The reference thread: grid, perturbation ``eps`` and ``h0(xi)`` with its derivatives.
+    Validated at construction: ``0 <= eps < 1`` (else the thread vanishes at the neck)."""
+
+    grid: gr.Grid
+    eps: float = eqx.field(static=True)
+
+    def __init__(self, n_xi: int = 301, n_eta: int = 11, *, eps: float = 0.05):
+        if int(n_xi) != n_xi or n_xi < 6:
+            raise ValueError(f"n_xi must be an integer >= 6 (FD4 stencil and the 4th-order "
+                             f"quadrature), got {n_xi}")
+        if int(n_eta) != n_eta or n_eta < 5:
+            raise ValueError(f"n_eta must be an integer >= 5 (pressure on n_eta - 2 interior "
+                             f"points), got {n_eta}")
+        if not (math.isfinite(eps) and 0.0 <= eps < 1.0):
+            raise ValueError(f"eps must satisfy 0 <= eps < 1 (h0 = 1 - eps cos(z/2) must stay "
+                             f"positive), got {eps}")
+        self.grid = gr.Grid(int(n_xi), int(n_eta), length=2 * math.pi)
+        self.eps = float(eps)
+
+    def h0(self):
+        """``(h0, h0', h0'')`` at the xi points."""
+        xi, e = self.grid.xi, self.eps
+        return (1 - e * np.cos(xi / 2), 0.5 * e * np.sin(xi / 2), 0.25 * e * np.cos(xi / 2))
+
+    def reference(self):
+        """``(R, Z)`` of shape (n_xi, n_eta)."""
+        XI, ETA = self.grid.mesh()
+        return self.h0()[0][:, None] * ETA, XI
+
+
+def _unit_isotropic_stress(energy: AbstractEnergy) -> float:
+    """``c`` with ``d w(F F^T)/dF = c I`` at ``F = I`` (the energy's reference stress)."""
+    F = jnp.eye(3)
+    P = jax.grad(lambda F: energy(F @ F.T))(F)
+    return float(P[0, 0])
+
+
+def _split(u, ne):
+    return u[:, :ne], u[:, ne:2 * ne], u[:, 2 * ne:]
+
+
+def _deformation(rR, rZ, zR, zZ, ftt):
+    z0 = jnp.zeros_like(rR)
+    return jnp.stack([jnp.stack([rR, rZ, z0]), jnp.stack([zR, zZ, z0]),
+                      jnp.stack([z0, z0, ftt])])
+
+
+def _pointwise(energy, G, c):
+    """The first Piola-Kirchhoff stress at one node from local values.
+
+    ``q = (r, r_xi, r_eta, z_xi, z_eta, p)``, ``k = (eta, h0, h0')``. Returns
+    ``(P_rR, P_rZ, P_zR, P_zZ, P_tt, det F)``; components in (r, z, theta) x (R, Z, Theta).
+    """
+
+    def fn(q, k):
+        r, rx, re, zx, ze, p = q
+        eta, h0, h0p = k
+        s = eta * h0p / h0
+        rR, rZ, zR, zZ = re / h0, rx - s * re, ze / h0, zx - s * ze
+        R = h0 * eta
+        axis = eta <= 0.0
+        ftt = jnp.where(axis, rR, r / jnp.where(axis, 1.0, R))
+
+        def W(Fv):
+            F = _deformation(*Fv)
+            J = Fv[4] * (Fv[0] * Fv[3] - Fv[1] * Fv[2])
+            return G * energy(F @ F.T) - (p + G * c) * (J - 1.0)
+
+        Fv = jnp.stack([rR, rZ, zR, zZ, ftt])
+        P = jax.grad(W)(Fv)
+        J = ftt * (rR * zZ - rZ * zR)
+        return jnp.concatenate([P, J[None]])
+
+    return fn
+
+
+class _Args(eqx.Module, strict=True):
+    G: Array
+    energy: AbstractEnergy
+    c: Array
+
+
+def make_residual(thread: Thread):
+    """The residual ``fn(u, g, args)`` of the equilibrium on ``thread`` (see the module
+    docstring), with ``u`` of shape (n_xi, 3 n_eta - 2) = [r | z | p interior] per column,
+    no global unknowns, and ``args`` an ``_Args``."""
+    grid = thread.grid
+    ne = grid.n_eta
+    h0, h0p, h0pp = (jnp.asarray(a) for a in thread.h0())
+    eta = jnp.asarray(grid.eta)
+    Dp, Ep = (jnp.asarray(a) for a in interior_matrices(ne))
+    Z = jnp.asarray(thread.reference()[1])
+    nx = grid.n_xi
+    end = jnp.zeros(nx, bool).at[0].set(True).at[-1].set(True)
+
+    def fn(u, g, args):
+        G, energy, c = args.G, args.energy, args.c
+        scale = 1.0 / (1.0 + G)
+        r, z, p = _split(u, ne)
+        r_x = gr.d_xi(r, grid, parity="even")
+        z_x = gr.d_xi(z, grid, parity="odd")
+        r_e, z_e = gr.d_eta(r, grid), gr.d_eta(z, grid)
+        r_xx = gr.d2_xi(r, grid, parity="even")
+        z_xx = gr.d2_xi(z, grid, parity="odd")
+        r_xe = gr.d_xi(r_e, grid, parity="even")
+        z_xe = gr.d_xi(z_e, grid, parity="odd")
+        r_ee, z_ee = gr.d2_eta(r, grid), gr.d2_eta(z, grid)
+        p_x = gr.d_xi(p, grid, parity="even")
+        p_e = p @ Dp.T
+        pw = _pointwise(energy, G, c)
+
+        # interior nodes
+        I = slice(1, ne - 1)
+        bc = lambda a: jnp.broadcast_to(a[:, None], r.shape)[:, I]
+        q = jnp.stack([r[:, I], r_x[:, I], r_e[:, I], z_x[:, I], z_e[:, I], p], -1)
+        q_xi = jnp.stack([r_x[:, I], r_xx[:, I], r_xe[:, I], z_xx[:, I], z_xe[:, I], p_x], -1)
+        q_eta = jnp.stack([r_e[:, I], r_xe[:, I], r_ee[:, I], z_xe[:, I], z_ee[:, I], p_e], -1)
+        etaI = jnp.broadcast_to(eta[None, I], p.shape)
+        k = jnp.stack([etaI, bc(h0), bc(h0p)], -1)
+        k_xi = jnp.stack([jnp.zeros_like(etaI), bc(h0p), bc(h0pp)], -1)
+        k_eta = jnp.stack([jnp.ones_like(etaI), 0 * etaI, 0 * etaI], -1)
+        flat = lambda a: a.reshape(-1, a.shape[-1])
+        f2 = jax.vmap(lambda q, k, tq, tk: jax.jvp(pw, (q, k), (tq, tk)))
+        P, dP_xi = f2(flat(q), flat(k), flat(q_xi), flat(k_xi))
+        _, dP_eta = f2(flat(q), flat(k), flat(q_eta), flat(k_eta))
+        shp = p.shape + (6,)
+        P, dP_xi, dP_eta = P.reshape(shp), dP_xi.reshape(shp), dP_eta.reshape(shp)
+        hI, sI = bc(h0), etaI * bc(h0p) / bc(h0)
+        dR = dP_eta / hI[..., None]
+        dZ = dP_xi - sI[..., None] * dP_eta
+        RI = hI * etaI
+        E_r = dR[..., 0] + dZ[..., 1] + (P[..., 0] - P[..., 4]) / RI
+        E_z = dR[..., 2] + dZ[..., 3] + P[..., 2] / RI
+        incomp = P[..., 5] - 1.0
+
+        # surface: n . sigma = -kappa n, sigma = P F^T / J
+        S = ne - 1
+        p_s = p @ Ep[S]
+        qs = jnp.stack([r[:, S], r_x[:, S], r_e[:, S], z_x[:, S], z_e[:, S], p_s], -1)
+        ks = jnp.stack([jnp.ones(nx), h0, h0p], -1)
+        Ps = jax.vmap(pw)(qs, ks)
+        s = h0p / h0
+        rR, rZ = r_e[:, S] / h0, r_x[:, S] - s * r_e[:, S]
+        zR, zZ = z_e[:, S] / h0, z_x[:, S] - s * z_e[:, S]
+        Js = Ps[:, 5]
+        s_rr = (Ps[:, 0] * rR + Ps[:, 1] * rZ) / Js
+        s_rz = (Ps[:, 0] * zR + Ps[:, 1] * zZ) / Js
+        s_zr = (Ps[:, 2] * rR + Ps[:, 3] * rZ) / Js
+        s_zz = (Ps[:, 2] * zR + Ps[:, 3] * zZ) / Js
+        tr, tz = r_x[:, S], z_x[:, S]
+        ell = jnp.sqrt(tr**2 + tz**2)
+        nr, nz = tz / ell, -tr / ell
+        kappa = tz / (r[:, S] * ell) + (tr * z_xx[:, S] - tz * r_xx[:, S]) / ell**3
+        t_r = s_rr * nr + s_rz * nz
+        t_z = s_zr * nr + s_zz * nz
+        normal = t_r * nr + t_z * nz + kappa
+        tangential = (t_r * tr + t_z * tz) / ell
+
+        Rr = jnp.concatenate([r[:, :1], scale * E_r, normal[:, None]], axis=1)
+        Rz = jnp.concatenate([z_e[:, :1], scale * E_z, scale * tangential[:, None]], axis=1)
+        Rz = jnp.where(end[:, None], z - Z, Rz)
+        return jnp.concatenate([Rr, Rz, incomp], axis=1), jnp.zeros((0,), u.dtype)
+
+    return fn
+
+
+# --------------------------------------------------------------------------- diagnostics
+
+
+class EquilibriumState(eqx.Module, strict=True):
+    """A converged equilibrium at modulus ``G``.
+
+    Fields of shape (n_xi, n_eta): ``r``, ``z`` (the deformed mesh), ``R``, ``Z`` (the
+    reference), ``p`` (interpolated to every node); ``sigma`` (n_xi, n_eta, 3, 3) the Cauchy
+    stress in (r, z, theta) order and ``sigma_elastic`` = G w-stress ``2 G w_B . B`` minus its
+    reference value (eq. sigma_A); shape ``z_surface``, ``h`` (n_xi,); energies (elastic
+    ``int W dV``, surface = area, total), ``volume`` (Gregory x Fejer), ``volume_surface``
+    (``int pi h^2 dz`` along the surface) and ``volume_reference``; Newton ``iterations``.
+    """
+
+    G: float
+    r: np.ndarray
+    z: np.ndarray
+    R: np.ndarray
+    Z: np.ndarray
+    p: np.ndarray
+    sigma: np.ndarray
+    sigma_elastic: np.ndarray
+    z_surface: np.ndarray
+    h: np.ndarray
+    elastic_energy: float
+    surface_energy: float
+    total_energy: float
+    volume: float
+    volume_surface: float
+    volume_reference: float
+    iterations: int
+    wall_time: float
+    u: np.ndarray
+
+    @property
+    def h_min(self) -> float:
+        return float(np.min(self.h))
+
+    @property
+    def h_max(self) -> float:
+        return float(np.max(self.h))
+
+
+def _fields(thread: Thread, energy, G, c, u):
+    """Deformation gradient, B, stresses and energies from an unknown vector ``u``."""
+    grid = thread.grid
+    ne = grid.n_eta
+    h0, h0p, _ = (jnp.asarray(a)[:, None] for a in thread.h0())
+    eta = jnp.asarray(grid.eta)[None, :]
+    r, z, pin = _split(u, ne)
+    _, Ep = interior_matrices(ne)
+    p = pin @ jnp.asarray(Ep).T
+    r_x, z_x = gr.d_xi(r, grid, parity="even"), gr.d_xi(z, grid, parity="odd")
+    r_e, z_e = gr.d_eta(r, grid), gr.d_eta(z, grid)
+    s = eta * h0p / h0
+    rR, rZ, zR, zZ = r_e / h0, r_x - s * r_e, z_e / h0, z_x - s * z_e
+    R = h0 * eta
+    ftt = jnp.where(eta <= 0, rR, r / jnp.where(eta <= 0, 1.0, R))
+    F = jnp.moveaxis(_deformation(rR, rZ, zR, zZ, ftt), (0, 1), (-2, -1))
+    B = F @ jnp.swapaxes(F, -1, -2)
+    J = jnp.linalg.det(F)
+    Wfn = lambda B: G * energy(B)
+    W = jax.vmap(jax.vmap(Wfn))(B)
+    dWdB = jax.vmap(jax.vmap(jax.grad(Wfn)))(B)
+    eye = jnp.eye(3)
+    sig_el = 2 * dWdB @ B / J[..., None, None] - G * c * eye
+    sigma = sig_el - p[..., None, None] * eye
+    wx = jnp.asarray(gr.xi_weights(grid))
+    wc = jnp.asarray(gr.clenshaw_curtis_weights(ne))
+    elastic = jnp.einsum("i,j,ij->", wx, wc, W * 2 * jnp.pi * R * h0)
+    m = gr.metric(r, z, grid)
+    wf = jnp.asarray(fejer2_weights(ne))
+    vol = jnp.einsum("i,j,ij->", wx, wf, (2 * jnp.pi * r * jnp.abs(m.jacobian))[:, 1:-1])
+    vol_s = jnp.sum(wx * jnp.pi * r[:, -1] ** 2 * z_x[:, -1])
+    area = gr.surface_area(m, grid)
+    return dict(r=r, z=z, p=p, sigma=sigma, sigma_elastic=sig_el, elastic=elastic, area=area,
+                volume=vol, volume_surface=vol_s, J=m.jacobian)
+
+
+def total_energy(thread: Thread, energy: AbstractEnergy, G, r, z) -> Array:
+    """The discrete total energy ``int G w(B) dV_0 + area`` of a mesh ``(r, z)`` (quadratures of
+    :func:`_fields`), for variational checks; no constraint is imposed here."""
+    ne = thread.grid.n_eta
+    u = jnp.concatenate([r, z, jnp.zeros((r.shape[0], ne - 2))], axis=1)
+    f = _fields(thread, energy, G, 0.0, u)
+    return f["elastic"] + f["area"]
+
+
+def reference_volume(thread: Thread) -> float:
+    """``pi int h0^2 dxi`` by the same Gregory rule (the exact volume to O(h^4))."""
+    h0 = thread.h0()[0]
+    return float(np.sum(gr.xi_weights(thread.grid) * np.pi * h0**2))
+
+
+# --------------------------------------------------------------------------- solving
+
+
+def _initial_guess(thread: Thread, energy, c):
+    R, Z = thread.reference()
+    ne = thread.grid.n_eta
+    # at the reference state sigma = -p I, so the surface condition gives p = kappa(h0)
+    h0, h0p, h0pp = thread.h0()
+    kappa = 1 / (h0 * np.sqrt(1 + h0p**2)) - h0pp / (1 + h0p**2) ** 1.5
+    p = np.broadcast_to(kappa[:, None], (R.shape[0], ne - 2))
+    return jnp.asarray(np.concatenate([R, Z, p], axis=1))
+
+
+_SOLVERS: dict = {}
+
+
+def _solver(thread: Thread, *, rtol, atol, ftol, max_steps, chord):
+    key = (thread, rtol, atol, ftol, max_steps, chord)
+    if key not in _SOLVERS:
+        fn = make_residual(thread)
+
+        @eqx.filter_jit
+        def solve(u0, args):
+            sol = nw.newton_solve(fn, u0, jnp.zeros((0,), u0.dtype), args, rtol=rtol,
+                                  atol=atol, ftol=ftol, max_steps=max_steps, chord=chord,
+                                  implicit=False)
+            m = gr.metric(*_split(sol.u, thread.grid.n_eta)[:2], thread.grid)
+            folded = ~(jnp.all(m.jacobian[:, 1:] < 0) | jnp.all(m.jacobian[:, 1:] > 0))
+            return sol.u, sol.result, sol.iterations, folded
+
+        _SOLVERS[key] = solve
+    return _SOLVERS[key]
+
+
+def _state(thread, energy, G, c, u, iterations, wall):
+    f = jax.tree_util.tree_map(np.asarray, _fields(thread, energy, jnp.asarray(G), c, u))
+    R, Z = thread.reference()
+    el, ar = float(f["elastic"]), float(f["area"])
+    return EquilibriumState(
+        G=float(G), r=f["r"], z=f["z"], R=R, Z=Z, p=f["p"], sigma=f["sigma"],
+        sigma_elastic=f["sigma_elastic"], z_surface=f["z"][:, -1], h=f["r"][:, -1],
+        elastic_energy=el, surface_energy=ar, total_energy=el + ar, volume=float(f["volume"]),
+        volume_surface=float(f["volume_surface"]), volume_reference=reference_volume(thread),
+        iterations=int(iterations), wall_time=float(wall), u=np.asarray(u))
+
+
+class Step(eqx.Module, strict=True):
+    """One continuation attempt: ``G``, whether it converged, Newton iterations, the Newton
+    result code and wall time."""
+
+    G: float
+    converged: bool
+    iterations: int
+    result: int
+    wall_time: float
+
+
+class Continuation(eqx.Module, strict=True):
+    """The result of :func:`elastic_equilibrium`.
+
+    ``states``: the converged state at each requested G reached (largest G first);
+    ``path``: every converged state of the continuation; ``steps``: every attempt;
+    ``status``: ``"completed"`` or ``"failed"``; ``message``; ``wall_time``; ``compile_time``
+    (first Newton solve minus the second's wall time estimate, seconds).
+    """
+
+    states: list
+    path: list
+    steps: list
+    status: str
+    message: str
+    wall_time: float
+    thread: Thread
+
+    def at(self, G: float) -> EquilibriumState:
+        for s in self.states:
+            if math.isclose(s.G, G, rel_tol=1e-12):
+                return s
+        raise KeyError(f"no converged state at G = {G} ({self.message})")
+
+
+def elastic_equilibrium(G: float | Sequence[float], *, energy: AbstractEnergy | None = None,
+                        eps: float = 0.05, n_xi: int = 301, n_eta: int = 11,
+                        G_start: float = 100.0, first_step: float = 0.5,
+                        max_step: float = 1.5, min_step: float = 1e-3, easy_iterations: int = 5,
+                        max_change: float = 0.05,
+                        rtol: float = 1e-10, atol: float = 1e-12, ftol: float = 1e-9,
+                        max_steps: int = 25, chord: bool = True,
+                        guess: EquilibriumState | None = None,
+                        progress: Callable[[str], None] | None = None) -> Continuation:
+    """Equilibria of the thread for the moduli ``G`` by continuation from ``G_start``.
+
+    Solves eq. incompr, ``div sigma = 0`` (eq. NS, v = 0) and eq. stress_bc with the stress
+    ``sigma = 2 G w_B . B - p I`` of the energy ``W = G w(B)`` (eq. sigma_A; ``w`` is
+    ``energy``, default neo-Hookean of unit modulus, eq. neohookstress). The continuation
+    steps in ``log G``: a step of ``first_step`` (in ln G) is grown by 1.5 after a solve that
+    took at most ``easy_iterations`` Newton iterations (up to ``max_step``) and halved after a
+    failure: Newton failed, the mesh folded, or the solution moved more than ``max_change``
+    (in r or z, units of R0) away from the predictor, which is how a solve jumps to another
+    branch near the elastic Rayleigh-Plateau threshold. Below ``min_step`` the continuation stops
+    with status ``"failed"`` and a message naming the last converged G, keeping every state.
+    A secant predictor in ln G extrapolates the last two converged states.
+    """
+    ensure_x64()
+    Gs = [float(G)] if np.ndim(G) == 0 else [float(g) for g in G]
+    if not Gs:
+        raise ValueError("give at least one G")
+    for g in Gs + [float(G_start)]:
+        check("G", g, lower=0.0, lower_open=True, hint=" (G = mu R0/gamma, a modulus)")
+    if not (0 < min_step <= first_step <= max_step):
+        raise ValueError("need 0 < min_step <= first_step <= max_step")
+    energy = NeoHookean(1.0) if energy is None else energy
+    if not isinstance(energy, AbstractEnergy):
+        raise TypeError(f"energy must be an AbstractEnergy, got {type(energy).__name__}")
+    thread = Thread(n_xi, n_eta, eps=eps)
+    c = _unit_isotropic_stress(energy)
+    say = progress or (lambda s: None)
+    solve = _solver(thread, rtol=rtol, atol=atol, ftol=ftol, max_steps=max_steps, chord=chord)
+    targets = sorted(set(Gs), reverse=True)
+    t_start = time.perf_counter()
+
+    ne = thread.grid.n_eta
+
+    def attempt(Gv, u0, check_jump=True):
+        t0 = time.perf_counter()
+        args = _Args(G=jnp.asarray(Gv), energy=energy, c=jnp.asarray(c))
+        u, code, it, folded = solve(u0, args)
+        u, code, it, folded = np.asarray(u), int(code), int(it), bool(folded)
+        ok = code == nw.SUCCESS and not folded and bool(np.all(np.isfinite(u)))
+        why = "the mesh folded" if folded else nw.RESULTS.get(code, str(code))
+        if ok and check_jump:
+            jump = float(np.max(np.abs(u[:, :2 * ne] - np.asarray(u0)[:, :2 * ne])))
+            if jump > max_change:
+                ok, why = False, f"moved {jump:.3g} from the predictor"
+        return u, ok, code, it, why, time.perf_counter() - t0
+
+    path, steps, states = [], [], []
+    G_cur = max(float(G_start), targets[0])
+    u0 = jnp.asarray(guess.u) if guess is not None else _initial_guess(thread, energy, c)
+    u, ok, code, it, why, wall = attempt(G_cur, u0, check_jump=False)
+    steps.append(Step(G=G_cur, converged=ok, iterations=it, result=code, wall_time=wall))
+    if not ok:
+        msg = f"no equilibrium at the starting G = {G_cur:g}: {why}"
+        say(msg)
+        return Continuation(states=[], path=[], steps=steps, status="failed", message=msg,
+                            wall_time=time.perf_counter() - t_start, thread=thread)
+    st = _state(thread, energy, G_cur, c, u, it, wall)
+    path.append(st)
+    if any(math.isclose(G_cur, t, rel_tol=1e-12) for t in targets):
+        states.append(st)
+    say(f"G = {G_cur:10.5g}  h_min = {st.h_min:.6f}  Newton {it:2d}  {wall:6.2f} s")
+    step = float(first_step)
+    pending = [t for t in targets if t < G_cur * (1 - 1e-12)]
+    status, msg = "completed", f"reached every requested G down to {targets[-1]:g}"
+    while pending:
+        target = pending[0]
+        G_try = max(target, G_cur * math.exp(-step))
+        if math.log(G_try / target) < 0.25 * step:  # no sliver step before a target
+            G_try = target
+        if len(path) >= 2:  # secant predictor in ln G
+            a, b = path[-2], path[-1]
+            w = math.log(G_try / b.G) / math.log(b.G / a.G)
+            u0 = jnp.asarray(b.u + w * (b.u - a.u))
+        else:
+            u0 = jnp.asarray(path[-1].u)
+        u, ok, code, it, why, wall = attempt(G_try, u0)
+        steps.append(Step(G=G_try, converged=ok, iterations=it, result=code, wall_time=wall))
+        if not ok:
+            say(f"G = {G_try:10.5g}  failed ({why}); step {step:.3g} -> {step / 2:.3g}")
+            step /= 2
+            if step < min_step:
+                status = "failed"
+                msg = (f"continuation stalled below G = {G_cur:g} (last converged G; tried "
+                       f"G = {G_try:g}: {why}); {len(states)} requested state(s) saved")
+                break
+            continue
+        st = _state(thread, energy, G_try, c, u, it, wall)
+        path.append(st)
+        G_cur = G_try
+        say(f"G = {G_cur:10.5g}  h_min = {st.h_min:.6f}  Newton {it:2d}  {wall:6.2f} s")
+        if math.isclose(G_cur, target, rel_tol=1e-12):
+            states.append(st)
+            pending.pop(0)
+        if it <= easy_iterations:
+            step = min(step * 1.5, max_step)
+    say(msg)
+    return Continuation(states=states, path=path, steps=steps, status=status, message=msg,
+                        wall_time=time.perf_counter() - t_start, thread=thread)
+
+
+def figure(result: Continuation, path, *, every: int | None = None) -> None:
+    """Fig. 4 of the paper: the deformed mesh (lines of constant eta in red, of constant xi in
+    cyan) for the reference state and each converged requested G, mirrored about the axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    thread = result.thread
+    R, Z = thread.reference()
+    panels = [("reference", R, Z)] + [(f"G = {s.G:g}", s.r, s.z) for s in result.states]
+    n_xi = R.shape[0]
+    every = every or max(1, n_xi // 30)
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 1.9 * len(panels)), sharex=True,
+                             squeeze=False)
+    for ax, (title, r, z) in zip(axes[:, 0], panels):
+        for sign in (1, -1):
+            for j in range(r.shape[1]):
+                ax.plot(z[:, j], sign * r[:, j], color="tab:red", lw=0.6)
+            for i in range(0, n_xi, every):
+                ax.plot(z[i], sign * r[i], color="c", lw=0.6)
+        ax.set_aspect("equal")
+        ax.set_ylabel("r")
+        ax.set_title(title, fontsize=9)
+    axes[-1, 0].set_xlabel("z")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

@@ -1,0 +1,223 @@
+"""Elastic equilibrium of the capillary thread (Section IV.A): the discrete operators it adds,
+the structure of its residual, the stiff and soft limits, volume conservation, stationarity
+of the total energy, other energies, failure handling and the CLI.
+
+Grids are small (the paper's 11 x 301 runs in benchmarks/equilibrium.py); one thread per
+module so the compiled solver is reused."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxvisco as jv
+from jaxvisco import _banded as bd
+from jaxvisco import _equilibrium as eq
+from jaxvisco import _grid as gr
+from jaxvisco._cli import main as cli
+
+NX, NE = 61, 9
+
+
+@pytest.fixture(scope="module")
+def soft():
+    """Continuation to G = 0.2 and 0.1 on the module's grid (reused by several tests)."""
+    return jv.elastic_equilibrium([0.2, 0.1], n_xi=NX, n_eta=NE)
+
+
+# --------------------------------------------------------------------------- operators
+
+
+@pytest.mark.parametrize("n", [5, 8, 11, 16])
+def test_fejer_rule_exact_on_polynomials(n):
+    # an interpolatory rule on n - 2 points is exact to degree n - 3, and a symmetric one
+    # with an odd number of points to one degree more
+    x = gr.chebyshev_points(n)[1:-1]
+    w = eq.fejer2_weights(n)
+    for k in range(n - 2 + (n % 2)):
+        assert abs(w @ x**k - 1 / (k + 1)) < 1e-14
+
+
+@pytest.mark.parametrize("n", [5, 9, 12])
+def test_interior_pressure_matrices_exact_on_polynomials(n):
+    eta = gr.chebyshev_points(n)
+    x = eta[1:-1]
+    D, E = eq.interior_matrices(n)
+    for k in range(n - 2):  # degree <= n - 3 is exact on n - 2 points
+        np.testing.assert_allclose(D @ x**k, k * x ** max(k - 1, 0) * (k > 0), atol=1e-11)
+        np.testing.assert_allclose(E @ x**k, eta**k, atol=1e-12)
+
+
+def test_bad_input_is_rejected_before_compiling():
+    with pytest.raises(ValueError, match="eps"):
+        jv.elastic_equilibrium(0.1, eps=1.0)
+    with pytest.raises(ValueError, match="G"):
+        jv.elastic_equilibrium(-0.1)
+    with pytest.raises(ValueError, match="G"):
+        jv.elastic_equilibrium([0.2, 0.0])
+    with pytest.raises(ValueError, match="n_eta"):
+        jv.elastic_equilibrium(0.1, n_eta=4)
+    with pytest.raises(ValueError, match="n_xi"):
+        jv.elastic_equilibrium(0.1, n_xi=5)
+    with pytest.raises(TypeError, match="AbstractEnergy"):
+        jv.elastic_equilibrium(0.1, energy=lambda B: jnp.trace(B))
+
+
+def test_residual_is_block_banded():
+    """The structured Jacobian equals dense jacfwd (rows reach at most 2 columns away, all
+    the mapping, parity and surface terms included) at a deformed, non-equilibrium state."""
+    thread = eq.Thread(13, 7, eps=0.2)
+    fn = eq.make_residual(thread)
+    energy = jv.MooneyRivlin(0.4, 0.1)
+    args = eq._Args(G=jnp.asarray(0.3), energy=energy,
+                    c=jnp.asarray(eq._unit_isotropic_stress(energy)))
+    u = eq._initial_guess(thread, energy, 0.0)
+    rng = np.random.default_rng(0)
+    u = u * (1 + 0.05 * jnp.asarray(rng.standard_normal(u.shape)))
+    g = jnp.zeros((0,))
+    J = bd.to_dense(jax.jit(lambda u, args: bd.assemble(fn, u, g, args))(u, args))
+    dense = jax.jit(jax.jacfwd(lambda v, args: fn(v.reshape(u.shape), g, args)[0].ravel()))(
+        u.ravel(), args)
+    assert float(jnp.max(jnp.abs(J - dense)) / jnp.max(jnp.abs(dense))) < 1e-12
+
+
+# --------------------------------------------------------------------------- physics
+
+
+def test_stiff_limit_is_the_reference_shape_to_order_one_over_G():
+    res = jv.elastic_equilibrium([100.0, 50.0], n_xi=NX, n_eta=NE)
+    d = [np.max(np.abs(res.at(G).r - res.at(G).R)) for G in (100.0, 50.0)]
+    # the displacement is linear in 1/G for G >> 1: halving G doubles it (to O(1/G))
+    assert 1.9 < d[1] / d[0] < 2.1
+    assert d[0] < 1.0 / 100.0
+
+
+def test_volume_is_conserved_to_roundoff(soft):
+    assert soft.status == "completed"
+    for st in soft.path:
+        assert abs(st.volume / st.volume_reference - 1) < 1e-10
+        # the surface integral pi int h^2 dz converges at the quadrature's order instead
+        assert abs(st.volume_surface / st.volume_reference - 1) < 1e-5
+
+
+def test_a_thin_thread_forms_below_the_elastic_rayleigh_plateau_threshold(soft):
+    """Fig. 4: at G = 0.2 the shape stays close to the sinusoid (the neck deepens a few
+    times eps), at G = 0.1 a thread forms at the neck, less than a third of the drop's
+    radius (the cylinder is unstable for G < 1/6)."""
+    s2, s1 = soft.at(0.2), soft.at(0.1)
+    assert s2.h_min > 0.8 and s2.h_max / s2.h_min < 1.5
+    assert s1.h_min < 0.5 and s1.h_max / s1.h_min > 3
+    # the neck stays at z = 0 (no jump to the mirrored branch)
+    assert np.argmin(s1.h) == 0 and np.argmin(s2.h) == 0
+    # surface tension lowers the total energy as the thread thins
+    assert s1.surface_energy < s2.surface_energy
+
+
+def _flow(r, z, delta, steps=8):
+    """Exact-volume perturbation: RK4 flow of the divergence-free field of the stream function
+    psi = r^2 (1 + r^2) s(z) / 2, s = sin(z/2) + 0.5 sin(z), for a time ``delta``."""
+
+    def v(r, z):
+        s, ds = jnp.sin(z / 2) + 0.5 * jnp.sin(z), 0.5 * jnp.cos(z / 2) + 0.5 * jnp.cos(z)
+        return -0.5 * r * (1 + r**2) * ds, s * (1 + 2 * r**2)
+
+    h = delta / steps
+    for _ in range(steps):
+        k1 = v(r, z)
+        k2 = v(r + h / 2 * k1[0], z + h / 2 * k1[1])
+        k3 = v(r + h / 2 * k2[0], z + h / 2 * k2[1])
+        k4 = v(r + h * k3[0], z + h * k3[1])
+        r = r + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        z = z + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+    return r, z
+
+
+def test_equilibrium_is_a_constrained_minimum_of_the_discrete_energy(soft):
+    """Along a volume-preserving deformation of the equilibrium the total energy (elastic +
+    surface) is stationary and convex; at the reference shape it is not stationary."""
+    thread = eq.Thread(NX, NE)
+    energy = jv.NeoHookean(1.0)
+    st = soft.at(0.1)
+    E = jax.jit(lambda r, z: eq.total_energy(thread, energy, 0.1, r, z))
+    d = 1e-3
+    r, z = jnp.asarray(st.r), jnp.asarray(st.z)
+    e0, ep, em = E(r, z), E(*_flow(r, z, d)), E(*_flow(r, z, -d))
+    slope = float(ep - em) / (2 * d)
+    curv = float(ep + em - 2 * e0) / d**2
+    R, Z = (jnp.asarray(a) for a in thread.reference())
+    ref_slope = float(E(*_flow(R, Z, d)) - E(*_flow(R, Z, -d))) / (2 * d)
+    area_slope = float(gr.surface_area(gr.metric(*_flow(r, z, d), thread.grid), thread.grid)
+                       - gr.surface_area(gr.metric(*_flow(r, z, -d), thread.grid),
+                                         thread.grid)) / (2 * d)
+    # stationary: the elastic and surface parts cancel to the discretization error, which
+    # falls at FD4's order under xi refinement (measured 8.3e-4 at 61 points, 1.9e-5 at 121)
+    ratio = abs(slope) / abs(area_slope)
+    assert ratio < 2e-3
+    assert abs(ref_slope) > 0.1 * abs(area_slope)
+    assert curv > 0
+    fine = eq.Thread(2 * NX - 1, NE)
+    st_f = jv.elastic_equilibrium(0.1, n_xi=2 * NX - 1, n_eta=NE).at(0.1)
+    E_f = jax.jit(lambda r, z: eq.total_energy(fine, energy, 0.1, r, z))
+    A_f = jax.jit(lambda r, z: gr.surface_area(gr.metric(r, z, fine.grid), fine.grid))
+    r, z = jnp.asarray(st_f.r), jnp.asarray(st_f.z)
+    ratio_f = abs(float(E_f(*_flow(r, z, d)) - E_f(*_flow(r, z, -d))) /
+                  float(A_f(*_flow(r, z, d)) - A_f(*_flow(r, z, -d))))
+    assert ratio_f < ratio / 2**3  # at least third order (FD4 is fourth)
+
+
+def test_other_energies_share_the_path():
+    """Mooney-Rivlin with C2 = 0 is neo-Hookean; Gent tends to neo-Hookean as L grows, and
+    strain stiffening (small L) resists thinning."""
+    G = 0.15
+    kw = dict(n_xi=41, n_eta=7, first_step=1.5)
+    nh = jv.elastic_equilibrium(G, **kw).at(G)
+    mr0 = jv.elastic_equilibrium(G, energy=jv.MooneyRivlin(0.5, 0.0), **kw).at(G)
+    np.testing.assert_allclose(mr0.r, nh.r, atol=1e-10)
+    mr = jv.elastic_equilibrium(G, energy=jv.MooneyRivlin(0.4, 0.1), **kw)
+    assert mr.status == "completed"
+    assert abs(mr.at(G).volume / mr.at(G).volume_reference - 1) < 1e-10
+    g_big = jv.elastic_equilibrium(G, energy=jv.Gent(1.0, 30.0), **kw).at(G)
+    g_small = jv.elastic_equilibrium(G, energy=jv.Gent(1.0, 2.0), **kw).at(G)
+    assert abs(g_big.h_min - nh.h_min) < 1e-2 * (1 - nh.h_min)
+    assert g_small.h_min > nh.h_min
+
+
+def test_failed_continuation_keeps_every_converged_state():
+    # G = 1e-4 is far below what a 7 x 41 Lagrangian grid resolves: the stretched thread
+    # holds too few xi lines and the mesh folds near G = 0.023
+    res = jv.elastic_equilibrium([0.5, 1e-4], n_xi=41, n_eta=7)
+    assert res.status == "failed"
+    assert "last converged" in res.message
+    last = res.path[-1].G
+    assert f"{last:g}" in res.message
+    assert [s.G for s in res.states] == [0.5]
+    assert all(abs(s.volume / s.volume_reference - 1) < 1e-10 for s in res.path)
+
+
+def test_cli_writes_summary_shapes_fields_and_figure(tmp_path, capsys):
+    out = tmp_path / "eq"
+    rc = cli(["equilibrium", "--G", "0.5", "--G", "0.3", "--nxi", "41", "--neta", "7",
+              "--out", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "G =" in text and "Newton" in text
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed"
+    assert [s["G"] for s in summary["states"]] == [0.5, 0.3]
+    for s in summary["states"]:
+        for key in ("h_min", "h_max", "volume", "elastic_energy", "surface_energy",
+                    "newton_iterations", "wall_time_s"):
+            assert np.isfinite(s[key])
+    shape = np.loadtxt(out / "shape_G0.3.csv", delimiter=",", skiprows=1)
+    assert shape.shape == (41, 2) and shape[0, 0] == 0.0
+    f = np.load(out / "fields_G0.5.npz")
+    assert f["sigma"].shape == (41, 7, 3, 3)
+    assert (out / "equilibrium.png").stat().st_size > 10_000
+
+
+def test_cli_rejects_bad_input(tmp_path, capsys):
+    assert cli(["equilibrium", "--G", "-1", "--out", str(tmp_path)]) == 2
+    assert "G" in capsys.readouterr().err
+    assert cli(["equilibrium", "--model", "hooke", "--out", str(tmp_path)]) == 2
