@@ -72,28 +72,45 @@ class Run(eqx.Module, strict=True):
     wall_time: float
 
 
+_STEPS: dict = {}
+
+
+def _jitted_step(residual, periodic, newton_kw):
+    """One compiled step per (residual, options): a second run of the same residual with
+    other ``args`` (parameter values) reuses the compiled code."""
+    key = (residual, periodic, tuple(sorted(newton_kw.items())))
+    if key not in _STEPS:
+        _STEPS[key] = eqx.filter_jit(lambda u, up, g, t, dt, dtp, first, args: _step(
+            residual, u, up, g, t, dt, dtp, first, args, periodic, newton_kw))
+    return _STEPS[key]
+
+
 def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
               dt_min: float | None = None, dt_max: float | None = None,
               periodic: bool = False, events=(), rtol: float | None = None,
               atol: float = 1e-8, shrink: float = 0.5, grow: float = 1.5,
               newton: dict | None = None, max_steps: int = 100_000,
-              on_step=None) -> Run:
+              on_step=None, previous=None) -> Run:
     """Integrate from ``t0`` to ``t_end`` (see the module docstring).
 
     Without ``rtol`` the step stays ``dt0`` except after rejections, when it grows back by
     ``grow`` per accepted step. ``newton`` holds options for :func:`newton_solve`.
-    ``on_step(t, u, g)`` is called after every accepted step (progress, checkpoints).
+    ``on_step(t, u, g, newton_iterations)`` is called after every accepted step (progress,
+    checkpoints).
+    ``previous = (u_prev, dt_prev)`` resumes a run mid-way: the first step is then BDF2 on
+    the saved previous state instead of BDF1, so a resumed run repeats an uninterrupted one.
     """
     if not (t_end > t0 and dt0 > 0):
         raise ValueError("need t_end > t0 and dt0 > 0")
     dt_min = dt0 * 1e-6 if dt_min is None else dt_min
     dt_max = (t_end - t0) if dt_max is None else dt_max
     newton_kw = dict(newton or {})
-    step = eqx.filter_jit(lambda u, up, g, t, dt, dtp, first, args: _step(
-        residual, u, up, g, t, dt, dtp, first, args, periodic, newton_kw))
+    step = _jitted_step(residual, periodic, newton_kw)
     ts, us, gs, its, dts = [t0], [np.asarray(u0)], [np.asarray(g0)], [0], [0.0]
     u, g = jnp.asarray(u0), jnp.asarray(g0)
     u_prev, t, dt, dt_prev, first = u, t0, dt0, dt0, True
+    if previous is not None:
+        u_prev, dt_prev, first = jnp.asarray(previous[0]), float(previous[1]), False
     rejected, status, message = 0, "completed", f"reached t_end = {t_end}"
     start = time.perf_counter()
     for _ in range(max_steps):
@@ -134,7 +151,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         its.append(int(sol.iterations))
         dts.append(dt)
         if on_step is not None:
-            on_step(t, u, g)
+            on_step(t, u, g, int(sol.iterations))
         hit = [i for i, ev in enumerate(events) if bool(ev(t, u, g))]
         if hit:
             status, message = "event", f"event {hit[0]} at t = {t:.6g}"

@@ -1,0 +1,157 @@
+"""Eulerian thread dynamics (method I): linear theory, conservation, the elastic limit against
+the independent Lagrangian equilibrium, scene-minimal unknowns, failure handling, resume and
+compile reuse. Small grids; the paper's resolutions are in benchmarks/eulerian.py."""
+
+import json
+
+import numpy as np
+import pytest
+from helpers import linear_growth_rate
+
+import jaxvisco as jv
+from jaxvisco import _eulerian as eu
+from jaxvisco._cli import main as cli
+
+
+def test_scene_carries_only_what_it_needs():
+    ne = 9
+    assert eu.Scene(jv.Newtonian(0.79), n_xi=21, n_eta=ne).block == 3 * ne - 1
+    ob = eu.Scene(jv.OldroydB(0.1, float("inf"), 0.79), n_xi=21, n_eta=ne)
+    assert ob.block == 7 * ne - 1 and ob.polymer and not ob.relax and ob.solvent
+    assert eu.Scene(jv.OldroydB(0.1, 5.0, 0.79), n_xi=21, n_eta=ne).relax
+    assert not eu.Scene(jv.OldroydB(0.1, 5.0, 0.0), n_xi=21, n_eta=ne).solvent
+
+
+def test_bad_input_is_rejected_before_compiling():
+    with pytest.raises(ValueError, match="eps"):
+        eu.collapse(jv.Newtonian(0.79), eps=1.2)
+    with pytest.raises(ValueError, match="n_eta"):
+        eu.collapse(jv.Newtonian(0.79), n_eta=3)
+    with pytest.raises(ValueError, match="dt"):
+        eu.collapse(jv.Newtonian(0.79), dt=-0.1)
+    with pytest.raises(ValueError, match="eta_s"):
+        jv.Newtonian(-0.1)
+
+
+def test_newtonian_growth_rate_matches_linear_theory():
+    """Section 3 of the design brief: omega = 0.1291 at k = 0.5, Oh = 0.79. The neck
+    amplitude 1 - h(0, t) grows as exp(omega t) once the decaying mode has died out."""
+    run = eu.collapse(jv.Newtonian(0.79), eps=1e-4, n_xi=41, n_eta=9, dt=0.2, t_end=30.0)
+    assert run.status == "completed"
+    H = run.history
+    t, a = H["t"], 1 - H["h_neck"]
+    late = t >= 15
+    omega = np.polyfit(t[late], np.log(a[late]), 1)[0]
+    ref = linear_growth_rate(0.5, 0.79)
+    assert abs(ref - 0.1291) < 5e-5
+    # BDF2's phase error (omega dt)^2 / 3 ~ 2e-4 and FD4 at 41 points ~ 1e-5 set the scale
+    assert abs(omega / ref - 1) < 2e-3
+    assert np.max(np.abs(H["volume"] / H["volume"][0] - 1)) < 1e-8
+
+
+@pytest.fixture(scope="module")
+def elastic_run():
+    mat = jv.OldroydB(0.2, float("inf"), 0.79)
+    return mat, eu.collapse(mat, eps=0.05, n_xi=41, n_eta=9, dt=0.5, t_end=150.0,
+                            steady_speed=1e-7)
+
+
+def test_oldroyd_b_elastic_limit_settles_on_the_elastic_equilibrium(elastic_run):
+    """Fig. 5: lam = inf Oldroyd-B settles on the neo-Hookean equilibrium of the same
+    reference shape (two independent methods: Eulerian dynamics, Lagrangian statics)."""
+    from scipy.interpolate import CubicSpline
+
+    _, run = elastic_run
+    assert run.status == "steady", run.message
+    h = run.scene.split(run.u)[3]
+    st = jv.elastic_equilibrium(0.2, n_xi=41, n_eta=9).at(0.2)
+    # the equilibrium's surface nodes are material points; interpolate it to z = xi
+    h_eq = CubicSpline(st.z_surface, st.h, bc_type="clamped")(run.scene.grid.xi)
+    # the issue's 1e-3 (Fig. 5, "identical"); measured 6.9e-6 on this grid
+    assert np.max(np.abs(np.asarray(h) - h_eq)) < 1e-3
+
+
+def test_energy_budget_closes(elastic_run):
+    """d/dt (kinetic + elastic + surface) = -(viscous + polymer dissipation) (eq.
+    NS_energy_elas plus surface energy): the time-integrated budget closes to the scheme's
+    error (trapezoid and BDF2 are both second order)."""
+    _, run = elastic_run
+    H = run.history
+    E = H["kinetic"] + H["elastic"] + H["surface"]
+    D = H["viscous_dissipation"] + H["polymer_dissipation"]
+    spent = np.concatenate([[0.0], np.cumsum(0.5 * (D[1:] + D[:-1]) * np.diff(H["t"]))])
+    drop = E[0] - E[-1]
+    assert drop > 0
+    # measured 1.3% of the energy released at dt = 0.5 (the error falls as dt^2: next test)
+    assert np.max(np.abs(E - E[0] + spent)) < 3e-2 * drop
+
+
+def test_energy_budget_residual_falls_as_dt_squared():
+    mat = jv.OldroydB(0.2, float("inf"), 0.79)
+    res = []
+    for dt in (0.4, 0.2, 0.1):
+        H = eu.collapse(mat, eps=0.2, n_xi=21, n_eta=7, dt=dt, t_end=4.0).history
+        E = H["kinetic"] + H["elastic"] + H["surface"]
+        D = H["viscous_dissipation"] + H["polymer_dissipation"]
+        res.append(abs(E[-1] - E[0] + np.sum(0.5 * (D[1:] + D[:-1]) * np.diff(H["t"]))))
+    # r(dt) = C dt^2 + S (S the spatial part, independent of dt): Richardson ratio 4
+    ratio = (res[0] - res[1]) / (res[1] - res[2])
+    assert 3.0 < ratio < 5.0, res
+
+
+def test_second_run_with_other_parameters_reuses_the_compiled_step():
+    kw = dict(n_xi=21, n_eta=7, dt=0.2, t_end=0.6)
+    eu.collapse(jv.OldroydB(0.05, float("inf"), 0.5), eps=0.05, **kw)
+    traces = eu.TRACES[0]
+    run = eu.collapse(jv.OldroydB(0.08, float("inf"), 0.7), eps=0.03, **kw)
+    assert run.status == "completed"
+    assert eu.TRACES[0] == traces  # G, Oh and eps changed: nothing was traced again
+    eu.collapse(jv.OldroydB(0.08, 3.0, 0.7), eps=0.03, **kw)  # finite lam: relaxation terms
+    assert eu.TRACES[0] > traces
+
+
+def test_cli_collapse_writes_outputs_and_resumes(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["collapse", "--model", "oldroyd-b", "--G", "0.1", "--Oh", "0.79", "--nxi", "21",
+            "--neta", "7", "--dt", "0.2", "--t-end", "1.0", "--out", str(out)]
+    assert cli(args) == 0
+    text = capsys.readouterr().out
+    assert "h_min" in text and "[" in text
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and "reason" in summary
+    hist = np.loadtxt(out / "history.csv", delimiter=",", skiprows=1)
+    assert hist.shape[0] == 6 and np.all(np.isfinite(hist))
+    assert (out / "h_min.png").exists() and (out / "stress.png").exists()
+    # resume to a later time: the continued history extends the saved one exactly
+    saved = json.loads((out / "arguments.json").read_text())
+    saved["t_end"] = 2.0
+    (out / "arguments.json").write_text(json.dumps(saved))
+    assert cli(["collapse", "--resume", str(out)]) == 0
+    hist2 = np.loadtxt(out / "history.csv", delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(hist2[:6], hist)
+    full = tmp_path / "full"
+    assert cli(args[:-4] + ["--t-end", "2.0", "--out", str(full)]) == 0
+    hist_full = np.loadtxt(full / "history.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(hist2[:, 1], hist_full[:, 1], rtol=1e-10, atol=1e-12)
+
+
+def test_gradients_through_a_run_match_finite_differences():
+    """d h_min(t1)/dG and d h_min(t1)/dOh through a run to t1 = 10 (checkpointed scan,
+    implicit-function derivatives at every Newton solve) against central differences."""
+    import jax
+    import jax.numpy as jnp
+
+    def h_neck(G, Oh):
+        mat = jv.OldroydB(G, float("inf"), Oh)
+        _, h, codes = eu.run_fixed(mat, eps=0.1, n_xi=21, n_eta=7, dt=0.5, n_steps=20)
+        return h[-1, 0], codes
+
+    f = jax.jit(lambda G, Oh: h_neck(G, Oh)[0])
+    G, Oh = jnp.asarray(0.05), jnp.asarray(0.79)
+    _, codes = jax.jit(h_neck)(G, Oh)
+    assert np.all(np.asarray(codes) == 0)
+    dG, dOh = jax.jit(jax.grad(f, argnums=(0, 1)))(G, Oh)
+    for grad, (dg, do) in ((dG, (1e-4, 0.0)), (dOh, (0.0, 1e-4))):
+        fd = (f(G + dg, Oh + do) - f(G - dg, Oh - do)) / (2 * (dg + do))
+        # central differences at step 1e-4: truncation ~1e-8 relative, round-off ~1e-10
+        assert abs(float(grad) / float(fd) - 1) < 1e-5, (grad, fd)
