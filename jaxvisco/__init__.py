@@ -9,6 +9,13 @@ viscoelasticity and elasticity": an energy W(A), a relaxation law, a slip parame
 
 from . import _config  # noqa: F401  (enables x64 first)
 from . import rheometry as rheometry
+from ._equilibrium import Continuation as Continuation
+from ._equilibrium import EquilibriumState as EquilibriumState
+from ._equilibrium import Thread as Thread
+from ._equilibrium import elastic_equilibrium as elastic_equilibrium
+from ._eulerian import Collapse as Collapse
+from ._eulerian import Scene as Scene
+from ._eulerian import collapse as collapse
 from ._fit import Experiment as Experiment
 from ._fit import FitResult as FitResult
 from ._fit import fit as fit

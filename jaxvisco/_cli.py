@@ -1,4 +1,5 @@
-"""The ``jaxvisco`` command line: ``jaxvisco rheometry`` (demo) and ``jaxvisco fit``."""
+"""The ``jaxvisco`` command line: ``jaxvisco rheometry`` (demo), ``jaxvisco fit`` and
+``jaxvisco equilibrium`` (the elastic thread)."""
 
 import argparse
 import json
@@ -224,6 +225,160 @@ def cmd_rheometry(args) -> int:
     return 0
 
 
+ENERGIES = ("neo-hookean", "mooney-rivlin", "gent")
+
+
+def _energy(args):
+    import jaxvisco
+
+    if args.model == "neo-hookean":
+        return jaxvisco.NeoHookean(1.0)
+    if args.model == "mooney-rivlin":
+        return jaxvisco.MooneyRivlin(0.5 - args.C2, args.C2)
+    if args.model == "gent":
+        return jaxvisco.Gent(1.0, args.L)
+    raise CLIError(f"unknown model {args.model!r}; choose from {', '.join(ENERGIES)}")
+
+
+def _gtag(G: float) -> str:
+    return f"{G:.6g}"
+
+
+def cmd_equilibrium(args) -> int:
+    from ._equilibrium import elastic_equilibrium, figure
+
+    Gs = args.G or [0.2, 0.1]
+    if args.model == "mooney-rivlin" and not 0 <= args.C2 < 0.5:
+        raise CLIError("--C2 must satisfy 0 <= C2 < 0.5 (C1 = 0.5 - C2 keeps unit modulus)")
+    out = Path(args.out)
+    try:
+        energy = _energy(args)
+        print(f"jaxvisco equilibrium: {args.model}, eps = {args.eps}, grid {args.neta} x "
+              f"{args.nxi}, G = {', '.join(_gtag(g) for g in sorted(Gs, reverse=True))} "
+              f"(continuation from G = {args.G_start:g})", flush=True)
+        res = elastic_equilibrium(Gs, energy=energy, eps=args.eps, n_xi=args.nxi,
+                                  n_eta=args.neta, G_start=args.G_start,
+                                  progress=lambda m: print("  " + m, flush=True))
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    out.mkdir(parents=True, exist_ok=True)
+    per_g = []
+    for st in res.states:
+        tag = _gtag(st.G)
+        np.savetxt(out / f"shape_G{tag}.csv", np.column_stack([st.z_surface, st.h]),
+                   delimiter=",", header="z,h", comments="")
+        np.savez(out / f"fields_G{tag}.npz", r=st.r, z=st.z, R=st.R, Z=st.Z, p=st.p,
+                 sigma=st.sigma, sigma_elastic=st.sigma_elastic)
+        per_g.append({"G": st.G, "h_min": st.h_min, "h_max": st.h_max,
+                      "h_neck": float(st.h[0]), "h_bulge": float(st.h[-1]),
+                      "volume": st.volume, "volume_reference": st.volume_reference,
+                      "volume_surface": st.volume_surface,
+                      "elastic_energy": st.elastic_energy, "surface_energy": st.surface_energy,
+                      "total_energy": st.total_energy, "newton_iterations": st.iterations,
+                      "wall_time_s": st.wall_time})
+    summary = {"model": args.model, "eps": args.eps, "n_xi": args.nxi, "n_eta": args.neta,
+               "G_start": args.G_start, "status": res.status, "message": res.message,
+               "wall_time_s": res.wall_time, "states": per_g,
+               "continuation": [{"G": s.G, "converged": s.converged,
+                                 "newton_iterations": s.iterations, "wall_time_s": s.wall_time}
+                                for s in res.steps]}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    if res.states:
+        figure(res, out / "equilibrium.png")
+    print(f"  {res.status}: {res.message}; wrote {out}/summary.json, shape_G*.csv, "
+          f"fields_G*.npz{', equilibrium.png' if res.states else ''}")
+    return 0 if res.status == "completed" else 3
+
+
+THREAD_MODELS = ("newtonian", "oldroyd-b", "johnson-segalman", "fene-p", "fene-cr", "giesekus")
+
+
+def _thread_material(args):
+    import jaxvisco
+
+    lam = math.inf if str(args.lam).lower() in ("inf", "infinity") else float(args.lam)
+    if args.model == "newtonian":
+        return jaxvisco.Newtonian(args.Oh)
+    if args.G is None or args.G <= 0:
+        raise CLIError(f"--model {args.model} needs --G > 0 (G = 0 is --model newtonian)")
+    if args.model == "oldroyd-b":
+        return jaxvisco.OldroydB(args.G, lam, args.Oh)
+    if args.model == "johnson-segalman":
+        return jaxvisco.JohnsonSegalman(args.G, lam, args.a, args.Oh)
+    if args.model == "fene-p":
+        return jaxvisco.FENEP(args.G, lam, args.L, args.Oh)
+    if args.model == "fene-cr":
+        return jaxvisco.FENECR(args.G, lam, args.L, args.Oh)
+    if args.model == "giesekus":
+        return jaxvisco.Giesekus(args.G, lam, args.alpha, args.Oh)
+    raise CLIError(f"unknown model {args.model!r}; choose from {', '.join(THREAD_MODELS)}")
+
+
+def cmd_collapse(args) -> int:
+    from ._eulerian import HISTORY, collapse, figures
+
+    out = Path(args.out)
+    resume = None
+    if args.resume:
+        out = Path(args.resume)
+        saved = out / "arguments.json"
+        if not (out / "checkpoint.npz").exists() or not saved.exists():
+            raise CLIError(f"--resume {out}: no checkpoint.npz/arguments.json there")
+        keep = json.loads(saved.read_text())
+        for k, v in keep.items():
+            if k not in ("resume", "out", "func"):
+                setattr(args, k, v)
+        resume = out / "checkpoint.npz"
+    try:
+        material = _thread_material(args)
+        if not math.isfinite(args.t_end) or args.t_end <= 0:
+            raise CLIError("--t-end must be positive")
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "arguments.json").write_text(json.dumps(
+        {k: v for k, v in vars(args).items() if k not in ("func", "resume", "out")}, indent=2))
+    print(f"jaxvisco collapse: {args.model}, Oh = {args.Oh}, G = {args.G}, lam = {args.lam}, "
+          f"eps = {args.eps}, grid {args.neta} x {args.nxi}, dt = {args.dt}, "
+          f"t_end = {args.t_end}{' (resumed)' if resume else ''}", flush=True)
+    width, last = 30, [-1.0]
+
+    def progress(t, h_min, dt, it, speed):
+        frac = min(t / args.t_end, 1.0)
+        if frac - last[0] < 0.01 and t < args.t_end:
+            return
+        last[0] = frac
+        bar = "#" * int(width * frac) + "." * (width - int(width * frac))
+        print(f"  [{bar}] t = {t:8.3f}  h_min = {h_min:.5f}  dt = {dt:.3g}  Newton {it:2d}  "
+              f"|v| = {speed:.1e}", flush=True)
+
+    try:
+        run = collapse(material, eps=args.eps, n_xi=args.nxi, n_eta=args.neta, dt=args.dt,
+                       t_end=args.t_end, h_break=args.h_break, checkpoint=out / "checkpoint.npz",
+                       checkpoint_every=args.checkpoint_every, resume=resume,
+                       progress=progress)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    H = run.history
+    finite = np.all(np.isfinite(np.column_stack([H[k] for k in HISTORY])), axis=1)
+    np.savetxt(out / "history.csv", np.column_stack([H[k] for k in HISTORY])[finite],
+               delimiter=",", header=",".join(HISTORY), comments="")
+    np.savez(out / "snapshots.npz", t=run.snapshot_times, u=run.snapshots)
+    paths = figures(run, material, out)
+    summary = {"model": args.model, "G": args.G, "Oh": args.Oh, "lam": str(args.lam),
+               "eps": args.eps, "n_xi": args.nxi, "n_eta": args.neta, "dt": args.dt,
+               "t_end": args.t_end, "status": run.status, "reason": run.message,
+               "t_final": float(H["t"][-1]), "h_min_final": float(H["h_min"][-1]),
+               "steps": int(len(H["t"]) - 1), "rejected_steps": run.rejected,
+               "wall_time_s": run.wall_time,
+               "volume_drift": float(H["volume"][-1] / H["volume"][0] - 1),
+               "unknowns_per_column": run.scene.block}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(f"  {run.status}: {run.message}; wrote {out}/history.csv, summary.json, "
+          f"snapshots.npz, checkpoint.npz, {', '.join(p.name for p in paths)}")
+    return 0 if run.status in ("steady", "breakup", "completed") else 3
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jaxvisco", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -251,6 +406,41 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--json", help="write the fitted parameters and errors as JSON here")
     f.add_argument("--plot", help="figure of data against fit (default: next to --json)")
     f.set_defaults(func=cmd_fit)
+
+    e = sub.add_parser("equilibrium", help="elastic equilibrium of the capillary thread "
+                                           "(continuation in G)")
+    e.add_argument("--G", type=float, action="append",
+                   help="modulus mu R0/gamma (repeat for several; default 0.2 and 0.1)")
+    e.add_argument("--model", default="neo-hookean", help=", ".join(ENERGIES))
+    e.add_argument("--C2", type=float, default=0.1,
+                   help="Mooney-Rivlin C2 (C1 = 0.5 - C2: unit small-strain modulus)")
+    e.add_argument("--L", type=float, default=10.0, help="Gent extensibility")
+    e.add_argument("--eps", type=float, default=0.05, help="perturbation amplitude")
+    e.add_argument("--nxi", type=int, default=301, help="xi points")
+    e.add_argument("--neta", type=int, default=11, help="Chebyshev eta points")
+    e.add_argument("--G-start", type=float, default=100.0, help="stiff start of continuation")
+    e.add_argument("--out", default="results/equilibrium", help="output folder")
+    e.set_defaults(func=cmd_equilibrium)
+
+    c = sub.add_parser("collapse", help="Eulerian dynamics of the capillary thread (method I)")
+    c.add_argument("--model", default="oldroyd-b", help=", ".join(THREAD_MODELS))
+    c.add_argument("--G", type=float, default=0.0119, help="modulus mu R0/gamma")
+    c.add_argument("--Oh", type=float, default=0.79, help="solvent Ohnesorge number")
+    c.add_argument("--lam", default="inf", help="relaxation time (inf: the elastic limit)")
+    c.add_argument("--a", type=float, default=1.0, help="Johnson-Segalman slip")
+    c.add_argument("--L", type=float, default=10.0, help="FENE extensibility")
+    c.add_argument("--alpha", type=float, default=0.2, help="Giesekus mobility")
+    c.add_argument("--eps", type=float, default=0.05, help="perturbation amplitude")
+    c.add_argument("--nxi", type=int, default=101, help="xi points")
+    c.add_argument("--neta", type=int, default=9, help="Chebyshev eta points")
+    c.add_argument("--dt", type=float, default=0.1, help="time step")
+    c.add_argument("--t-end", type=float, default=200.0, help="end time")
+    c.add_argument("--h-break", type=float, default=0.02, help="breakup threshold on h_min")
+    c.add_argument("--checkpoint-every", type=float, default=120.0,
+                   help="seconds of wall time between checkpoints")
+    c.add_argument("--out", default="results/collapse", help="output folder")
+    c.add_argument("--resume", help="continue the run saved in this folder")
+    c.set_defaults(func=cmd_collapse)
     return p
 
 
