@@ -2,10 +2,11 @@
 
     python benchmarks/equilibrium.py [--parts timing convergence soft] [--out FILE]
 
-- timing: the continuation 100 -> 0.1 and 100 -> 0.0119 at 11 x 301 and 11 x 2001: total wall
+- timing: the continuation 100 -> 0.1 and 100 -> 0.0119 at 11 x 301 and 11 x 2001 (which
+  fails: see the note in the JSON's messages), total wall
   time, compile time (first solve minus the median later solve), Newton iterations per
   continuation step, attempts and rejections, peak resident memory;
-- convergence: h_min at G = 0.1 and 0.0119 under xi refinement (101, 201, 301, 601, 2001 at
+- convergence: h_min at G = 0.1 and 0.0119 under xi refinement (101, 201, 301, 601, 1001, 2001 at
   n_eta = 11) and eta refinement (7, 9, 11, 15 at n_xi = 601), errors against the finest
   grid and the observed orders (least-squares slope of log error against log h);
 - soft: h_min against the elasto-capillary length l_e = G^(1/3) R0 (eq. le) as G -> 0.
@@ -42,10 +43,11 @@ def run(Gs, n_xi, n_eta):
         "wall_s": wall, "compile_s": max(res.steps[0].wall_time - typical, 0.0),
         "wall_without_compile_s": wall - max(res.steps[0].wall_time - typical, 0.0),
         "attempts": len(res.steps), "rejected": len(res.steps) - len(ok),
-        "newton_per_step_mean": float(np.mean([s.iterations for s in ok])),
-        "newton_per_step_max": int(max(s.iterations for s in ok)),
+        "newton_per_step_mean": float(np.mean([s.iterations for s in ok])) if ok else None,
+        "newton_per_step_max": int(max(s.iterations for s in ok)) if ok else None,
         "h_min": {f"{s.G:g}": s.h_min for s in res.states},
-        "volume_error": max(abs(s.volume / s.volume_reference - 1) for s in res.path),
+        "volume_error": max((abs(s.volume / s.volume_reference - 1) for s in res.path),
+                            default=None),
         "peak_rss_gib": peak_gib(),
     }
 
@@ -74,12 +76,12 @@ def main():
                 print(f"timing {rec['grid']:>8} to G = {Gs[0]:<7g} {rec['status']:>9}  "
                       f"wall {rec['wall_s']:6.1f} s (compile {rec['compile_s']:5.1f} s)  "
                       f"{rec['attempts']} attempts ({rec['rejected']} rejected), Newton "
-                      f"{rec['newton_per_step_mean']:.1f}/step  peak {rec['peak_rss_gib']:.2f} "
-                      f"GiB", flush=True)
+                      f"{rec['newton_per_step_mean']}/step  peak {rec['peak_rss_gib']:.2f} "
+                      f"GiB  {rec['message']}", flush=True)
 
     if "convergence" in args.parts:
         conv = {"xi": [], "eta": []}
-        for nx in (101, 201, 301, 601, 2001):
+        for nx in (101, 201, 301, 601, 1001, 2001):
             _, rec = run([0.1, 0.0119], nx, 11)
             conv["xi"].append(rec)
             print(f"xi  {rec['grid']:>8}  h_min {rec['h_min']}", flush=True)
@@ -89,12 +91,16 @@ def main():
             print(f"eta {rec['grid']:>8}  h_min {rec['h_min']}", flush=True)
         for G in ("0.1", "0.0119"):
             xs = [r for r in conv["xi"] if G in r["h_min"]]
+            if len(xs) < 2:
+                continue
             ref = xs[-1]["h_min"][G]
             hs = [2 * np.pi / (int(r["grid"].split("x")[1]) - 1) for r in xs[:-1]]
             errs = [abs(r["h_min"][G] - ref) for r in xs[:-1]]
             conv[f"xi_errors_G{G}"] = dict(zip([r["grid"] for r in xs[:-1]], errs))
             conv[f"xi_order_G{G}"] = order(hs, errs)
             es = [r for r in conv["eta"] if G in r["h_min"]]
+            if len(es) < 2:
+                continue
             ref_e = es[-1]["h_min"][G]
             conv[f"eta_errors_G{G}"] = {r["grid"]: abs(r["h_min"][G] - ref_e) for r in es[:-1]}
             print(f"G = {G}: xi errors {conv[f'xi_errors_G{G}']} order "

@@ -433,8 +433,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--eps", type=float, default=0.05, help="perturbation amplitude")
     c.add_argument("--nxi", type=int, default=101, help="xi points")
     c.add_argument("--neta", type=int, default=9, help="Chebyshev eta points")
-    c.add_argument("--dt", type=float, default=0.1, help="time step")
-    c.add_argument("--t-end", type=float, default=200.0, help="end time")
+    c.add_argument("--dt", type=float, default=0.5, help="time step")
+    c.add_argument("--t-end", type=float, default=60.0,
+                   help="end time (60: the Fig. 3 thread has collapsed onto its plateau)")
     c.add_argument("--h-break", type=float, default=0.02, help="breakup threshold on h_min")
     c.add_argument("--checkpoint-every", type=float, default=120.0,
                    help="seconds of wall time between checkpoints")
