@@ -130,6 +130,21 @@ def _split(u, ne):
     return u[:, :ne], u[:, ne:2 * ne], u[:, 2 * ne:]
 
 
+def graph_curvature(h, h_z, h_zz):
+    """Twice the mean curvature of the surface ``r = h(z)`` (eq. kappa)."""
+    return 1 / (h * (1 + h_z**2) ** 0.5) - h_zz / (1 + h_z**2) ** 1.5
+
+
+def _local_gradient(r, rx, re, zx, ze, eta, h0, h0p):
+    """``(r_R, r_Z, z_R, z_Z, F_tt)`` from xi/eta derivatives on the reference mapping
+    ``R = h0(xi) eta, Z = xi``; ``F_tt = r/R``, with its limit ``r_R`` on the axis."""
+    s = eta * h0p / h0
+    rR, rZ, zR, zZ = re / h0, rx - s * re, ze / h0, zx - s * ze
+    axis = eta <= 0.0
+    ftt = jnp.where(axis, rR, r / jnp.where(axis, 1.0, h0 * eta))
+    return rR, rZ, zR, zZ, ftt
+
+
 def _deformation(rR, rZ, zR, zZ, ftt):
     z0 = jnp.zeros_like(rR)
     return jnp.stack([jnp.stack([rR, rZ, z0]), jnp.stack([zR, zZ, z0]),
@@ -146,11 +161,7 @@ def _pointwise(energy, G, c):
     def fn(q, k):
         r, rx, re, zx, ze, p = q
         eta, h0, h0p = k
-        s = eta * h0p / h0
-        rR, rZ, zR, zZ = re / h0, rx - s * re, ze / h0, zx - s * ze
-        R = h0 * eta
-        axis = eta <= 0.0
-        ftt = jnp.where(axis, rR, r / jnp.where(axis, 1.0, R))
+        rR, rZ, zR, zZ, ftt = _local_gradient(r, rx, re, zx, ze, eta, h0, h0p)
 
         def W(Fv):
             F = _deformation(*Fv)
@@ -230,9 +241,8 @@ def make_residual(thread: Thread):
         qs = jnp.stack([r[:, S], r_x[:, S], r_e[:, S], z_x[:, S], z_e[:, S], p_s], -1)
         ks = jnp.stack([jnp.ones(nx), h0, h0p], -1)
         Ps = jax.vmap(pw)(qs, ks)
-        s = h0p / h0
-        rR, rZ = r_e[:, S] / h0, r_x[:, S] - s * r_e[:, S]
-        zR, zZ = z_e[:, S] / h0, z_x[:, S] - s * z_e[:, S]
+        rR, rZ, zR, zZ, _ = _local_gradient(r[:, S], r_x[:, S], r_e[:, S], z_x[:, S],
+                                            z_e[:, S], 1.0, h0, h0p)
         Js = Ps[:, 5]
         s_rr = (Ps[:, 0] * rR + Ps[:, 1] * rZ) / Js
         s_rz = (Ps[:, 0] * zR + Ps[:, 1] * zZ) / Js
@@ -309,10 +319,8 @@ def _fields(thread: Thread, energy, G, c, u):
     p = pin @ jnp.asarray(Ep).T
     r_x, z_x = gr.d_xi(r, grid, parity="even"), gr.d_xi(z, grid, parity="odd")
     r_e, z_e = gr.d_eta(r, grid), gr.d_eta(z, grid)
-    s = eta * h0p / h0
-    rR, rZ, zR, zZ = r_e / h0, r_x - s * r_e, z_e / h0, z_x - s * z_e
+    rR, rZ, zR, zZ, ftt = _local_gradient(r, r_x, r_e, z_x, z_e, eta, h0, h0p)
     R = h0 * eta
-    ftt = jnp.where(eta <= 0, rR, r / jnp.where(eta <= 0, 1.0, R))
     F = jnp.moveaxis(_deformation(rR, rZ, zR, zZ, ftt), (0, 1), (-2, -1))
     B = F @ jnp.swapaxes(F, -1, -2)
     J = jnp.linalg.det(F)
@@ -357,8 +365,7 @@ def _initial_guess(thread: Thread, energy, c):
     ne = thread.grid.n_eta
     # at the reference state sigma = -p I, so the surface condition gives p = kappa(h0)
     h0, h0p, h0pp = thread.h0()
-    kappa = 1 / (h0 * np.sqrt(1 + h0p**2)) - h0pp / (1 + h0p**2) ** 1.5
-    p = np.broadcast_to(kappa[:, None], (R.shape[0], ne - 2))
+    p = np.broadcast_to(graph_curvature(h0, h0p, h0pp)[:, None], (R.shape[0], ne - 2))
     return jnp.asarray(np.concatenate([R, Z, p], axis=1))
 
 

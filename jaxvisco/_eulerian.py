@@ -24,6 +24,7 @@ Contract:
 """
 
 import math
+import os
 import time
 
 import equinox as eqx
@@ -34,12 +35,10 @@ import numpy as np
 from . import _bdf
 from . import _grid as gr
 from ._config import ensure_x64
-from ._equilibrium import interior_matrices
+from ._equilibrium import Thread, graph_curvature, interior_matrices
 from ._kinematics import slip_velocity_gradient
 from ._material import AbstractMaterial, Newtonian
 from ._validate import _concrete
-
-_EXTRA = ("h",)
 
 
 class Scene(eqx.Module, strict=True):
@@ -59,15 +58,9 @@ class Scene(eqx.Module, strict=True):
                  eps: float = 0.05):
         if not isinstance(material, AbstractMaterial):
             raise TypeError(f"material must be an AbstractMaterial, got {type(material)}")
-        if int(n_xi) != n_xi or n_xi < 6:
-            raise ValueError(f"n_xi must be an integer >= 6, got {n_xi}")
-        if int(n_eta) != n_eta or n_eta < 5:
-            raise ValueError(f"n_eta must be an integer >= 5, got {n_eta}")
-        if not (math.isfinite(eps) and 0.0 <= eps < 1.0):
-            raise ValueError(f"eps must satisfy 0 <= eps < 1 (h0 = 1 - eps cos(z/2) must stay "
-                             f"positive), got {eps}")
-        self.grid = gr.Grid(int(n_xi), int(n_eta), length=2 * math.pi)
-        self.eps = float(eps)
+        thread = Thread(n_xi, n_eta, eps=eps)  # the same grid and validation as the solid
+        self.grid = thread.grid
+        self.eps = thread.eps
         self.polymer = not isinstance(material, Newtonian)
         # traced values (under jax.grad) cannot drop terms: keep them
         lam, oh = _concrete(material.lam), _concrete(material.eta_s)
@@ -95,14 +88,15 @@ class Scene(eqx.Module, strict=True):
             parts.append(A.transpose(0, 2, 1).reshape(A.shape[0], -1))
         return jnp.concatenate(parts, axis=1)
 
-    def initial_state(self):
+    def initial_state(self, eps=None):
+        """Rest, ``A = I``, ``h = h0`` (eq. h0) and ``p = kappa(h0)``; ``eps`` (default the
+        scene's) may be traced."""
         grid = self.grid
         nx, ne = grid.n_xi, grid.n_eta
-        h = jnp.asarray(1 - self.eps * np.cos(grid.xi / 2))
+        eps = self.eps if eps is None else eps
+        h = 1 - eps * jnp.cos(jnp.asarray(grid.xi) / 2)
         z = jnp.zeros((nx, ne))
-        # rest: p = kappa(h0)
-        hx, hxx = gr.d_xi(h, grid), gr.d2_xi(h, grid)
-        kappa = 1 / (h * jnp.sqrt(1 + hx**2)) - hxx / (1 + hx**2) ** 1.5
+        kappa = graph_curvature(h, gr.d_xi(h, grid), gr.d2_xi(h, grid))
         p = jnp.broadcast_to(kappa[:, None], (nx, ne - 2))
         A = None
         if self.polymer:
@@ -231,7 +225,7 @@ def make_residual(scene: Scene):
         Ts = jax.vmap(st)(qs, jnp.ones((nx, 1)))
         ell = jnp.sqrt(1 + hx**2)
         nr, nz = 1 / ell, -hx / ell
-        kappa = 1 / (h * ell) - hxx / ell**3
+        kappa = graph_curvature(h, hx, hxx)
         t_r = Ts[:, 0] * nr + Ts[:, 1] * nz
         t_z = Ts[:, 1] * nr + Ts[:, 2] * nz
         normal = t_r * nr + t_z * nz + kappa
@@ -396,8 +390,6 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
         tmp = str(checkpoint) + ".tmp.npz"
         np.savez(tmp, t=state["t"], u=state["u"], u_prev=up, dt_prev=state["dt_prev"],
                  snapshot_times=np.asarray(snaps_t), snapshots=np.stack(snaps), **extra)
-        import os
-
         os.replace(tmp, checkpoint)
         state["saved"] = time.perf_counter()
 
@@ -457,17 +449,12 @@ def run_fixed(material: AbstractMaterial, *, eps, n_xi: int, n_eta: int, dt: flo
     values, so build the material outside the traced function or keep lam/G concrete."""
     scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=0.0)
     res = _compiled(scene)[0]
-    grid = scene.grid
-    h0 = 1 - eps * jnp.cos(jnp.asarray(grid.xi) / 2)
-    u0 = scene.initial_state()
-    ne = grid.n_eta
-    hx, hxx = gr.d_xi(h0, grid), gr.d2_xi(h0, grid)
-    kappa = 1 / (h0 * jnp.sqrt(1 + hx**2)) - hxx / (1 + hx**2) ** 1.5
-    u0 = u0.at[:, 3 * ne - 2].set(h0).at[:, 2 * ne:3 * ne - 2].set(kappa[:, None])
+    u0 = scene.initial_state(eps)
+    ne = scene.grid.n_eta
     ts, us, _, codes = _bdf.integrate_fixed(res, u0, jnp.zeros((0,)), material, t0=0.0,
                                             dt=dt, n_steps=n_steps,
                                             newton={"chord": False, **(newton or {})})
-    h = jnp.concatenate([h0[None], us[:, :, 3 * ne - 2]], axis=0)
+    h = jnp.concatenate([u0[None, :, 3 * ne - 2], us[:, :, 3 * ne - 2]], axis=0)
     return jnp.concatenate([jnp.zeros(1), ts]), h, codes
 
 
