@@ -15,20 +15,14 @@ Results are printed and saved as JSON; compare two runs as ratios on the same ma
 """
 
 import argparse
-import json
 import platform
-import resource
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
+from _common import peak_gib, write_json
 
 import jaxvisco as jv
-
-
-def peak_gib():
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
 
 def run(Gs, n_xi, n_eta):
@@ -116,9 +110,7 @@ def main():
         print(f"soft 11x601: {rec['status']} ({rec['message']}); h_min / G^(1/3): "
               f"{rec['h_min_over_le']}", flush=True)
 
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
-    print("wrote", args.out)
+    write_json(out, args.out)
 
 
 if __name__ == "__main__":

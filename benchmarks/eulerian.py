@@ -16,22 +16,16 @@ Printed and saved as JSON; compare two runs as ratios on the same machine.
 """
 
 import argparse
-import json
 import platform
-import resource
 import time
-from pathlib import Path
 
 import numpy as np
+from _common import peak_gib, write_json
 
 import jaxvisco as jv
 from jaxvisco import _eulerian as eu
 
 FIG3 = dict(G=0.0119, Oh=0.79, eps=0.05)
-
-
-def peak_gib():
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
 
 def fig3():
@@ -116,9 +110,7 @@ def main():
             print(f"  {r['run']:>12}: |h_min - finest| <= {r['max_h_min_difference_to_finest']:.2e}"
                   f"  wall {r['wall_s']:.0f} s  {r['status']}", flush=True)
 
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
-    print("wrote", args.out)
+    write_json(out, args.out)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ two runs as ratios of these numbers on the same machine.
 import argparse
 import json
 import platform
-import statistics
 import time
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import diffrax
 import equinox as eqx
 import jax
 import numpy as np
+from _common import timed as _timed
 from scipy.integrate import solve_ivp
 
 import jaxvisco as jv
@@ -28,15 +28,7 @@ RTOL, ATOL = 1e-9, 1e-11
 
 
 def timed(fn, repeats=5):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        runs.append(time.perf_counter() - t0)
-    run = statistics.median(runs)
+    first, run = _timed(fn, repeats)
     return {"compile_s": max(first - run, 0.0), "run_s": run}
 
 

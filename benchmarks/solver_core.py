@@ -21,12 +21,9 @@ The JSON has one record per size; compare two runs as ratios on the same machine
 """
 
 import argparse
-import json
 import platform
-import resource
 import statistics
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -34,6 +31,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from _common import peak_gib, timed, write_json
 
 from jaxvisco import _banded as bd
 from jaxvisco import _grid as gr
@@ -67,19 +65,6 @@ def residual(grid):
     return fn
 
 
-def timed(fn, repeats=3):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        runs.append(time.perf_counter() - t0)
-    run = statistics.median(runs)
-    return first, run
-
-
 def numpy_timed(fn, repeats=3):
     runs, out = [], None
     for _ in range(repeats):
@@ -94,7 +79,7 @@ def matmul_gflops(n):
     f = jax.jit(lambda a: a @ a)
     reps = max(1, int(2e9 / (2 * n**3)))
     g = jax.jit(lambda a: jax.lax.fori_loop(0, reps, lambda i, x: (x @ a) * (1.0 / n), a))
-    _, run = timed(lambda: g(a))
+    _, run = timed(lambda: g(a), repeats=3)
     del f
     return 2 * n**3 * reps / run / 1e9
 
@@ -148,11 +133,11 @@ def bench(n_eta, n_xi, dense_limit_bytes, splu_limit):
     first, run = timed(lambda: full(u, rhs), repeats=2)
     rec["compile_s"] = max(first - run, 0.0)
     rec["assemble_factor_solve_s"] = run
-    _, rec["assemble_s"] = timed(lambda: asm(u))
+    _, rec["assemble_s"] = timed(lambda: asm(u), repeats=3)
     J = asm(u)
-    _, rec["factor_s"] = timed(lambda: fac(J))
+    _, rec["factor_s"] = timed(lambda: fac(J), repeats=3)
     F = fac(J)
-    _, rec["solve_s"] = timed(lambda: sol(F, rhs))
+    _, rec["solve_s"] = timed(lambda: sol(F, rhs), repeats=3)
     x = sol(F, rhs)
     Rx, _ = bd.matvec(J, x, g)
     rec["solve_residual_rel"] = float(jnp.max(jnp.abs(Rx - rhs)) / jnp.max(jnp.abs(rhs)))
@@ -209,7 +194,7 @@ def bench(n_eta, n_xi, dense_limit_bytes, splu_limit):
     rec["factor_speedup_vs_lapack_band"] = rec["lapack_band_factor_s"] / rec["factor_s"]
     if rec["dense_jacfwd_s"]:
         rec["assembly_speedup_vs_dense"] = rec["dense_jacfwd_s"] / rec["assemble_s"]
-    rec["peak_rss_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    rec["peak_rss_gib"] = peak_gib()
     return rec
 
 
@@ -245,9 +230,7 @@ def main():
               f"{rec['fraction_of_matmul_2000']:.2f} of matmul(2000)  "
               f"dense jacfwd {rec['dense_jacfwd_s']}  peak {rec['peak_rss_gib']:.1f} GiB",
               flush=True)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
-    print("wrote", args.out)
+    write_json(out, args.out)
 
 
 if __name__ == "__main__":
