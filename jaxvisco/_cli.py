@@ -354,7 +354,9 @@ def cmd_collapse(args) -> int:
 
     try:
         run = collapse(material, eps=args.eps, n_xi=args.nxi, n_eta=args.neta, dt=args.dt,
-                       t_end=args.t_end, h_break=args.h_break, checkpoint=out / "checkpoint.npz",
+                       t_end=args.t_end, h_break=args.h_break, rtol=args.rtol,
+                       dt_max=args.dt_max, steady_speed=args.steady_speed,
+                       checkpoint=out / "checkpoint.npz",
                        checkpoint_every=args.checkpoint_every, resume=resume,
                        progress=progress)
     except ValueError as e:
@@ -367,7 +369,7 @@ def cmd_collapse(args) -> int:
     paths = figures(run, material, out)
     summary = {"model": args.model, "G": args.G, "Oh": args.Oh, "lam": str(args.lam),
                "eps": args.eps, "n_xi": args.nxi, "n_eta": args.neta, "dt": args.dt,
-               "t_end": args.t_end, "status": run.status, "reason": run.message,
+               "rtol": args.rtol, "t_end": args.t_end, "status": run.status, "reason": run.message,
                "t_final": float(H["t"][-1]), "h_min_final": float(H["h_min"][-1]),
                "steps": int(len(H["t"]) - 1), "rejected_steps": run.rejected,
                "wall_time_s": run.wall_time,
@@ -431,11 +433,18 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--L", type=float, default=10.0, help="FENE extensibility")
     c.add_argument("--alpha", type=float, default=0.2, help="Giesekus mobility")
     c.add_argument("--eps", type=float, default=0.05, help="perturbation amplitude")
-    c.add_argument("--nxi", type=int, default=101, help="xi points")
+    c.add_argument("--nxi", type=int, default=201,
+                   help="xi points (Fig. 3: 101 under-resolves the thread/drop junction)")
     c.add_argument("--neta", type=int, default=9, help="Chebyshev eta points")
-    c.add_argument("--dt", type=float, default=0.5, help="time step")
+    c.add_argument("--dt", type=float, default=0.25,
+                   help="time step (Fig. 3: the plateau moves by 3e-3 from dt 0.5 to 0.25)")
     c.add_argument("--t-end", type=float, default=60.0,
                    help="end time (60: the Fig. 3 thread has collapsed onto its plateau)")
+    c.add_argument("--rtol", type=float, default=None,
+                   help="adaptive steps by local error control (then --dt is the first step)")
+    c.add_argument("--dt-max", type=float, default=None, help="largest step with --rtol")
+    c.add_argument("--steady-speed", type=float, default=1e-6,
+                   help="status steady once the largest speed falls below this")
     c.add_argument("--h-break", type=float, default=0.02, help="breakup threshold on h_min")
     c.add_argument("--checkpoint-every", type=float, default=120.0,
                    help="seconds of wall time between checkpoints")

@@ -335,23 +335,33 @@ def _compiled(scene: Scene):
 
 def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
              n_eta: int = 11, dt: float = 0.05, t_end: float = 200.0,
-             dt_min: float | None = None, h_break: float = 0.02, steady_speed: float = 1e-6,
-             snapshot_every: int = 50, newton: dict | None = None,
+             dt_min: float | None = None, dt_max: float | None = None,
+             rtol: float | None = None, atol: float = 1e-6, h_break: float = 0.02,
+             steady_speed: float = 1e-6, snapshot_every: int = 50, newton: dict | None = None,
              checkpoint=None, checkpoint_every: float = 120.0, resume=None,
              progress=None) -> Collapse:
     """Run the thread scene from rest (eq. h0) with ``material`` (``eta_s`` is Oh).
 
-    BDF2 with step ``dt`` (halved on Newton failure down to ``dt_min``, grown back after);
-    stops with status ``breakup`` when ``h_min < h_break``, ``steady`` when the largest speed
+    BDF2 with step ``dt`` (halved on Newton failure down to ``dt_min``, grown back after).
+    With ``rtol`` the step follows the local error estimate instead (Milne device, RMS of the
+    components weighted by ``atol + rtol |u|``; ``dt`` is then the first step and ``dt_max``
+    the largest). With ``lam = inf`` the conformation tensor remembers the whole history, so
+    the time-step error of the fast collapse stays in the final shape: choose ``dt`` for the
+    collapse, not for the plateau.
+
+    Stops with status ``breakup`` when ``h_min < h_break``, ``steady`` when the largest speed
     falls below ``steady_speed`` after the thread has moved, ``failed`` when Newton cannot
-    converge at ``dt_min`` or the state stops being finite (every accepted step kept),
-    ``completed`` at ``t_end``. ``progress(t, h_min, dt, newton_iterations, max_speed)`` is
-    called after each step. With ``checkpoint`` (a file path) the run state is written there
-    every ``checkpoint_every`` seconds of wall time and at the end; ``resume`` (such a file)
-    continues a run exactly where its checkpoint left it.
+    converge at ``dt_min`` or the state stops being finite (every accepted step kept, and the
+    message describes the last good state), ``completed`` at ``t_end``.
+    ``progress(t, h_min, dt, newton_iterations, max_speed)`` is called after each step. With
+    ``checkpoint`` (a file path) the run state is written there every ``checkpoint_every``
+    seconds of wall time and at the end; ``resume`` (such a file) continues a run where its
+    checkpoint left it, exactly for fixed steps (with ``rtol`` the step restarts at ``dt``).
     """
     ensure_x64()
-    for name, v in (("dt", dt), ("t_end", t_end), ("h_break", h_break)):
+    for name, v in (("dt", dt), ("t_end", t_end), ("h_break", h_break), ("atol", atol)) + \
+            ((("rtol", rtol),) if rtol is not None else ()) + \
+            ((("dt_max", dt_max),) if dt_max is not None else ()):
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be finite and positive, got {v}")
     scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=eps)
@@ -422,6 +432,8 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
     newton = {"chord": True, "implicit": False, **(newton or {})}
     run = _bdf.integrate(res, u_init, jnp.zeros((0,)), material, t0=t0, t_end=t_end,
                          dt0=dt, dt_min=dt * 1e-3 if dt_min is None else dt_min,
+                         dt_max=dt if (dt_max is None and rtol is None) else dt_max,
+                         rtol=rtol, atol=atol,
                          events=(breakup, steady), newton=newton, on_step=on_step,
                          previous=previous)
     status, message = run.status, run.message
@@ -429,6 +441,8 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
         status = "breakup" if "event 0" in message else "steady"
         message = (f"h_min < {h_break} at t = {run.t[-1]:.6g}" if status == "breakup" else
                    f"max speed < {steady_speed} at t = {run.t[-1]:.6g}")
+    if status == "failed":
+        message = f"{message}; {_diagnosis(scene, np.asarray(run.u[-1]), material, hist)}"
     if snaps_t[-1] != float(run.t[-1]):
         snaps_t.append(float(run.t[-1]))
         snaps.append(np.asarray(run.u[-1]))
@@ -437,6 +451,28 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
                     snapshot_times=np.asarray(snaps_t), snapshots=np.stack(snaps),
                     status=status, message=message, wall_time=time.perf_counter() - t_start,
                     scene=scene, u=np.asarray(run.u[-1]), rejected=run.rejected)
+
+
+def _diagnosis(scene: Scene, u, material, hist) -> str:
+    """What the last good state looked like when a run failed: how thin and how fast the
+    thread was getting, where the largest speed and polymer stress sit."""
+    t, h = np.asarray(hist["t"]), np.asarray(hist["h_min"])
+    k = max(0, len(t) - 6)
+    rate = (h[-1] - h[k]) / (t[-1] - t[k]) if t[-1] > t[k] else 0.0
+    ur, uz, _, hs, A = scene.split(jnp.asarray(u))
+    xi = scene.grid.xi
+    speed = np.asarray(jnp.sqrt(ur**2 + uz**2))
+    i = np.unravel_index(np.argmax(speed), speed.shape)[0]
+    parts = [f"last good state at t = {t[-1]:.6g}: h_min = {h[-1]:.4g} at z = "
+             f"{xi[int(np.argmin(np.asarray(hs)))]:.3g}, changing at {rate:.3g} per unit "
+             f"time; largest speed {speed.max():.3g} at z = {xi[i]:.3g}"]
+    if A is not None:
+        S = np.abs(polymer_stress(scene, u, material))
+        j = np.unravel_index(np.argmax(S), S.shape)[0]
+        parts.append(f"largest polymer stress {S.max():.3g} at z = {xi[j]:.3g}")
+    if h[-1] < 0.1 and rate < 0:
+        parts.append("the thread is pinching: the solution is breaking up")
+    return ", ".join(parts)
 
 
 def run_fixed(material: AbstractMaterial, *, eps, n_xi: int, n_eta: int, dt: float,

@@ -155,3 +155,50 @@ def test_gradients_through_a_run_match_finite_differences():
         fd = (f(G + dg, Oh + do) - f(G - dg, Oh - do)) / (2 * (dg + do))
         # central differences at step 1e-4: truncation ~1e-8 relative, round-off ~1e-10
         assert abs(float(grad) / float(fd) - 1) < 1e-5, (grad, fd)
+
+
+def test_adaptive_steps_converge_with_the_tolerance():
+    """With ``rtol`` the step follows the Milne local error estimate: the step varies, and the
+    error against a fixed fine-step run falls with the tolerance like tol^(2/3), the
+    tolerance proportionality of a second-order method with error-per-step control."""
+    mat = jv.Newtonian(0.79)
+    kw = dict(eps=0.05, n_xi=41, n_eta=7, t_end=20.0)
+    ref = eu.collapse(mat, dt=0.025, **kw).history
+    errs, steps = [], []
+    for rtol in (1e-3, 1e-4):
+        H = eu.collapse(mat, dt=0.05, rtol=rtol, atol=rtol, **kw).history
+        assert np.ptp(H["dt"][2:]) > 0.1 * np.max(H["dt"])  # the step really adapts
+        errs.append(abs(H["h_min"][-1] - ref["h_min"][-1]))
+        steps.append(len(H["t"]) - 1)
+    assert steps[0] < steps[1] < len(ref["t"]) - 1
+    # 10^(2/3) = 4.6 (measured 3.6, errors 1.9e-2 and 5.4e-3); the fixed-step reference's
+    # own error is 7e-6 (a third of its difference to dt = 0.05), far below both
+    assert 2.5 < errs[0] / errs[1] < 10, errs
+
+
+def test_failed_run_keeps_its_history_and_describes_the_last_state():
+    # Newton allowed one iteration at an unreachable tolerance: every step is rejected
+    newton = {"max_steps": 1, "rtol": 1e-15, "atol": 1e-300, "ftol": 1e-300}
+    run = eu.collapse(jv.OldroydB(0.1, float("inf"), 0.79), n_xi=21, n_eta=7, dt=0.5,
+                      t_end=5.0, newton=newton)
+    assert run.status == "failed"
+    assert "dt_min" in run.message and "last good state at t = 0" in run.message
+    assert "largest polymer stress" in run.message
+    assert all(np.all(np.isfinite(v)) for v in run.history.values())
+
+
+@pytest.mark.slow
+def test_fig3_thread_rests_on_a_plateau_near_the_elastic_equilibrium():
+    """Fig. 3a / Fig. 5 at G = 0.0119 (9 x 201, dt = 0.25, about 4 minutes): the thread
+    collapses onto a plateau that stays flat, close to the converged Lagrangian equilibrium.
+    The remaining gap is mostly the time-step error of the collapse, which lam = inf never
+    forgets: the plateau moves by 3.2e-3 from dt = 0.5 to dt = 0.25 (measured)."""
+    mat = jv.OldroydB(0.0119, float("inf"), 0.79)
+    run = eu.collapse(mat, eps=0.05, n_xi=201, n_eta=9, dt=0.25, t_end=60.0)
+    assert run.status == "completed", run.message
+    t, h = run.history["t"], run.history["h_min"]
+    assert abs(h[-1] - np.interp(50.0, t, h)) < 1e-4  # measured 1e-5
+    st = jv.elastic_equilibrium(0.0119, n_xi=601, n_eta=11).at(0.0119)
+    # measured 2.2e-3 (h_min 0.18238 against 0.18021); a dt^2 extrapolation from dt = 0.5
+    # and 0.25 leaves 1.1e-3, the equilibrium's and this grid's own errors
+    assert abs(h[-1] - st.h.min()) < 3e-3
