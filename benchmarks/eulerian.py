@@ -1,7 +1,8 @@
 """Eulerian thread benchmark (method I): cost per step at the paper's grids, and the Fig. 3
 scene to steady state against resolution.
 
-    python benchmarks/eulerian.py [--parts steps scene minimal] [--out FILE]
+    python benchmarks/eulerian.py [--parts steps minimal scene convergence models extremes]
+                                  [--out FILE]
 
 - steps: compile time, wall time per step, Newton iterations per step for the Fig. 3 scene
   (Oldroyd-B, lam = inf, G = 0.0119, Oh = 0.79, eps = 0.05, dt = 0.05) at 11 x 301, 11 x 801
@@ -10,12 +11,21 @@ scene to steady state against resolution.
   of each against the finest on common times, wall time, so that a user can pick the
   cheapest resolution within a tolerance;
 - minimal: the Newtonian thread with and without (passive) polymer fields: what carrying
-  only what the scene needs saves per step.
+  only what the scene needs saves per step;
+- convergence: h_min at fixed times (t = 16 and 22, during the collapse) under refinement in
+  xi, in eta and in dt separately, with observed orders from three-level Richardson ratios,
+  and wall time per run (the speed/accuracy table);
+- models: Johnson-Segalman (lam = inf, a = 1, 0.9, 0.7; Figs. 6-7), Oldroyd-B with a finite
+  lam in the elasto-capillary regime (the exponential thinning rate against 1/(3 lam)),
+  FENE-P and Giesekus threads, each with its status and what it did;
+- extremes: small Oh (0.1, 0.01), large Oh (10) and a tiny eps at G = 0.0119: status,
+  message and how far each got.
 
 Printed and saved as JSON; compare two runs as ratios on the same machine.
 """
 
 import argparse
+import json
 import platform
 import time
 
@@ -51,12 +61,14 @@ def per_step(material, n_xi, n_eta, dt, n_steps):
 
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("--parts", nargs="+", default=["steps", "minimal", "scene"])
+    p.add_argument("--parts", nargs="+", default=["steps", "minimal", "scene", "convergence",
+                                                  "models", "extremes"])
     p.add_argument("--grids", nargs="+", default=["11x301", "11x801", "22x1000"])
-    p.add_argument("--ladder", nargs="+", default=["7x51:0.5", "9x101:0.5", "9x101:0.25",
-                                                   "11x201:0.25"],
+    p.add_argument("--ladder", nargs="+", default=["9x201:0.5", "9x201:0.25", "9x201:0.125"],
                    help="n_eta x n_xi : dt, coarsest first, the last is the reference")
-    p.add_argument("--t-end", type=float, default=200.0)
+    p.add_argument("--t-end", type=float, default=60.0)
+    p.add_argument("--ladders", nargs="+", default=["xi", "eta", "dt"],
+                   help="which convergence ladders to run")
     p.add_argument("--out", default="benchmarks/results/eulerian.json")
     args = p.parse_args()
     out = {"machine": platform.platform(), "processor": platform.processor(), "scene": FIG3}
@@ -94,6 +106,11 @@ def main():
             print(f"scene {item:>12}: {run.status} ({run.message}), h_min final "
                   f"{run.history['h_min'][-1]:.6f}, wall {wall:.0f} s", flush=True)
         ref_t, ref_h = runs[-1][1].history["t"], runs[-1][1].history["h_min"]
+        # Fig. 5: the final shape against the converged elastic equilibrium (11 x 601)
+        from scipy.interpolate import CubicSpline
+
+        eq = jv.elastic_equilibrium(FIG3["G"], n_xi=601, n_eta=11).at(FIG3["G"])
+        h_eq = CubicSpline(eq.z_surface, eq.h, bc_type="clamped")
         recs = []
         for item, run, wall in runs:
             t, h = run.history["t"], run.history["h_min"]
@@ -103,14 +120,150 @@ def main():
                          "t_final": float(t[-1]), "h_min_final": float(h[-1]),
                          "max_h_min_difference_to_finest": err, "wall_s": wall,
                          "steps": int(len(t) - 1),
+                         "max_speed_final": float(run.history["max_speed"][-1]),
+                         "h_min_change_last_10": float(h[-1] - np.interp(t[-1] - 10, t, h)),
+                         "max_h_difference_to_equilibrium": float(np.max(np.abs(
+                             np.asarray(run.scene.split(run.u)[3])
+                             - h_eq(run.scene.grid.xi)))),
+                         "neck_difference_to_equilibrium": float(
+                             run.history["h_neck"][-1] - eq.h[0]),
                          "volume_drift": float(run.history["volume"][-1] /
                                                run.history["volume"][0] - 1)})
         out["scene"] = recs
         for r in recs:
             print(f"  {r['run']:>12}: |h_min - finest| <= {r['max_h_min_difference_to_finest']:.2e}"
-                  f"  wall {r['wall_s']:.0f} s  {r['status']}", flush=True)
+                  f"  |h - h_eq| <= {r['max_h_difference_to_equilibrium']:.2e}  wall "
+                  f"{r['wall_s']:.0f} s  {r['status']}", flush=True)
 
-    write_json(out, args.out)
+    if "convergence" in args.parts:
+        out["convergence"] = convergence(which=args.ladders)
+    if "models" in args.parts:
+        out["models"] = models()
+    if "extremes" in args.parts:
+        out["extremes"] = extremes()
+
+    # merge into an existing file so that parts can be rerun one at a time
+    try:
+        with open(args.out) as f:
+            old = json.load(f)
+    except (OSError, ValueError):
+        old = {}
+    old.update(out)
+    write_json(old, args.out)
+
+
+def _h_at(run, times):
+    t, h = run.history["t"], run.history["h_min"]
+    return [float(np.interp(tt, t, h)) if t[-1] >= tt else float("nan") for tt in times]
+
+
+def convergence(times=(16.0, 22.0), which=("xi", "eta", "dt")):
+    """Three separate ladders (xi, eta, dt), each refining one parameter with the others fixed;
+    observed order p = log2(|e1 - e2| / |e2 - e3|) on each triple of successive halvings of
+    the xi spacing or of dt. The eta ladder is Chebyshev (spectral): read its differences,
+    not its "orders". Up to t = 22 the thread is still smooth."""
+    t_end = max(times)
+    ladders = {
+        "xi": [(9, nx, 0.1) for nx in (26, 51, 101, 201)],
+        # at a fixed grid the spatial error cancels in the differences: 51 points suffice
+        "eta": [(ne, 51, 0.1) for ne in (5, 7, 9, 13)],
+        "dt": [(9, 51, dt) for dt in (0.8, 0.4, 0.2, 0.1)],
+    }
+    ladders = {k: v for k, v in ladders.items() if k in which}
+    res = {}
+    for name, ladder in ladders.items():
+        rows = []
+        for ne, nx, dt in ladder:
+            t0 = time.perf_counter()
+            run = eu.collapse(fig3(), eps=FIG3["eps"], n_xi=nx, n_eta=ne, dt=dt, t_end=t_end)
+            wall = time.perf_counter() - t0
+            rows.append({"grid": f"{ne}x{nx}", "dt": dt, "h_min": _h_at(run, times),
+                         "wall_s": wall, "status": run.status})
+        H = np.array([r["h_min"] for r in rows])
+        diffs = np.abs(np.diff(H, axis=0))
+        orders = [list(np.log2(diffs[i] / diffs[i + 1])) for i in range(len(diffs) - 1)]
+        for i, r in enumerate(rows):
+            r["difference_to_finest"] = list(np.abs(H[i] - H[-1]))
+        res[name] = {"times": list(times), "runs": rows, "observed_orders": orders}
+        print(f"convergence in {name}:", flush=True)
+        for r in rows:
+            print(f"  {r['grid']:>7} dt {r['dt']:<5}: h_min {r['h_min']}  |diff to finest| "
+                  f"{['%.1e' % v for v in r['difference_to_finest']]}  wall {r['wall_s']:.0f} s",
+                  flush=True)
+        print(f"  observed orders {orders}", flush=True)
+    return res
+
+
+def _summary(run, wall):
+    H = run.history
+    return {"status": run.status, "message": run.message, "t_final": float(H["t"][-1]),
+            "h_min_final": float(H["h_min"][-1]), "h_neck_final": float(H["h_neck"][-1]),
+            "max_speed_final": float(H["max_speed"][-1]), "wall_s": wall,
+            "steps": int(len(H["t"]) - 1), "rejected": int(run.rejected),
+            "volume_drift": float(H["volume"][-1] / H["volume"][0] - 1)}
+
+
+def _run(material, **kw):
+    t0 = time.perf_counter()
+    run = eu.collapse(material, eps=kw.pop("eps", FIG3["eps"]), **kw)
+    return run, _summary(run, time.perf_counter() - t0)
+
+
+def thinning_rate(t, h, lo=0.5, hi=0.05):
+    """Rate of exponential thinning, a least-squares fit of log h_min over the part of the run
+    where h_min is between ``hi`` (thin) and ``lo`` (after the linear phase)."""
+    sel = (h < lo) & (h > hi)
+    if sel.sum() < 5:
+        return float("nan"), (float("nan"), float("nan"))
+    c = np.polyfit(t[sel], np.log(h[sel]), 1)
+    return float(-c[0]), (float(t[sel][0]), float(t[sel][-1]))
+
+
+def models(n_xi=201, n_eta=9, dt=0.5):
+    res = {}
+    for a in (1.0, 0.9, 0.7):
+        run, rec = _run(jv.JohnsonSegalman(FIG3["G"], float("inf"), a, FIG3["Oh"]),
+                        n_xi=n_xi, n_eta=n_eta, dt=dt, t_end=200.0)
+        h = np.asarray(run.scene.split(run.u)[3])
+        rec["h_profile_final"] = h[::10].tolist()
+        res[f"johnson_segalman_a{a}"] = rec
+        print(f"JS a = {a}: {rec['status']} ({rec['message']}), h_min {rec['h_min_final']:.4f}",
+              flush=True)
+    # the elasto-capillary regime of issue 5 (lam = 60, Oh = 3.16, G = 0.0395): 1/(3 lam)
+    lam = 60.0
+    for name, mat in (("oldroyd_b", jv.OldroydB(0.0395, lam, 3.16)),
+                      ("fene_p_L10", jv.FENEP(0.0395, lam, 10.0, 3.16)),
+                      ("giesekus_alpha0.2", jv.Giesekus(0.0395, lam, 0.2, 3.16))):
+        run, rec = _run(mat, n_xi=101, n_eta=9, dt=1.0, t_end=600.0, h_break=0.01)
+        rate, window = thinning_rate(run.history["t"], run.history["h_min"])
+        t, h = run.history["t"], run.history["h_min"]
+        tk = np.arange(0.0, t[-1], 10.0)
+        hk = np.interp(tk, t, h)
+        rec.update({"lam": lam, "thinning_rate": rate, "fit_window": window,
+                    "elasto_capillary_rate": 1 / (3 * lam), "t_every_10": tk.tolist(),
+                    "h_min_every_10": hk.tolist(),
+                    "local_rate_every_10": (-np.gradient(np.log(hk), tk)).tolist()})
+        res[name] = rec
+        print(f"{name}: {rec['status']} ({rec['message']}); thinning rate {rate:.5f} vs "
+              f"1/(3 lam) = {1 / (3 * lam):.5f} over t in {window}", flush=True)
+    return res
+
+
+def extremes(n_xi=101, n_eta=9):
+    res = {}
+    cases = [("Oh0.1", jv.OldroydB(FIG3["G"], float("inf"), 0.1), dict(dt=0.2, t_end=80.0)),
+             ("Oh0.01", jv.OldroydB(FIG3["G"], float("inf"), 0.01), dict(dt=0.2, t_end=80.0)),
+             ("Oh10", jv.OldroydB(FIG3["G"], float("inf"), 10.0), dict(dt=1.0, t_end=400.0)),
+             ("eps1e-4", jv.OldroydB(FIG3["G"], float("inf"), FIG3["Oh"]),
+              dict(dt=1.0, t_end=150.0, eps=1e-4))]
+    for name, mat, kw in cases:
+        run, rec = _run(mat, n_xi=n_xi, n_eta=n_eta, **kw)
+        H = run.history
+        rec["all_history_finite"] = bool(all(np.all(np.isfinite(H[k])) for k in H))
+        res[name] = rec
+        print(f"extreme {name}: {rec['status']} ({rec['message']}), t_final "
+              f"{rec['t_final']:.2f}, h_min {rec['h_min_final']:.4f}", flush=True)
+    return res
 
 
 if __name__ == "__main__":
