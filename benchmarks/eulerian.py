@@ -129,7 +129,7 @@ def main():
                              run.history["h_neck"][-1] - eq.h[0]),
                          "volume_drift": float(run.history["volume"][-1] /
                                                run.history["volume"][0] - 1)})
-        out["scene"] = recs
+        out["fig3_ladder"] = recs
         for r in recs:
             print(f"  {r['run']:>12}: |h_min - finest| <= {r['max_h_min_difference_to_finest']:.2e}"
                   f"  |h - h_eq| <= {r['max_h_difference_to_equilibrium']:.2e}  wall "
@@ -154,7 +154,9 @@ def main():
 
 def _h_at(run, times):
     t, h = run.history["t"], run.history["h_min"]
-    return [float(np.interp(tt, t, h)) if t[-1] >= tt else float("nan") for tt in times]
+    # t accumulates dt in floating point: the last time may fall 1e-14 short of t_end
+    return [float(np.interp(tt, t, h)) if t[-1] >= tt - 1e-9 * max(1.0, tt) else float("nan")
+            for tt in times]
 
 
 def convergence(times=(16.0, 22.0), which=("xi", "eta", "dt")):
