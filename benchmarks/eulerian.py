@@ -116,19 +116,13 @@ def main():
             t, h = run.history["t"], run.history["h_min"]
             tc = t[(t <= min(t[-1], ref_t[-1]))]
             err = float(np.max(np.abs(np.interp(tc, t, h) - np.interp(tc, ref_t, ref_h))))
-            recs.append({"run": item, "status": run.status, "message": run.message,
-                         "t_final": float(t[-1]), "h_min_final": float(h[-1]),
-                         "max_h_min_difference_to_finest": err, "wall_s": wall,
-                         "steps": int(len(t) - 1),
-                         "max_speed_final": float(run.history["max_speed"][-1]),
-                         "h_min_change_last_10": float(h[-1] - np.interp(t[-1] - 10, t, h)),
-                         "max_h_difference_to_equilibrium": float(np.max(np.abs(
-                             np.asarray(run.scene.split(run.u)[3])
-                             - h_eq(run.scene.grid.xi)))),
-                         "neck_difference_to_equilibrium": float(
-                             run.history["h_neck"][-1] - eq.h[0]),
-                         "volume_drift": float(run.history["volume"][-1] /
-                                               run.history["volume"][0] - 1)})
+            rec = {"run": item, **_summary(run, wall),
+                   "max_h_min_difference_to_finest": err,
+                   "h_min_change_last_10": float(h[-1] - np.interp(t[-1] - 10, t, h)),
+                   "max_h_difference_to_equilibrium": float(np.max(np.abs(
+                       np.asarray(run.scene.split(run.u)[3]) - h_eq(run.scene.grid.xi)))),
+                   "neck_difference_to_equilibrium": float(run.history["h_neck"][-1] - eq.h[0])}
+            recs.append(rec)
         out["fig3_ladder"] = recs
         for r in recs:
             print(f"  {r['run']:>12}: |h_min - finest| <= {r['max_h_min_difference_to_finest']:.2e}"
@@ -237,8 +231,8 @@ def models(n_xi=201, n_eta=9, dt=0.5):
                       ("fene_p_L10", jv.FENEP(0.0395, lam, 10.0, 3.16)),
                       ("giesekus_alpha0.2", jv.Giesekus(0.0395, lam, 0.2, 3.16))):
         run, rec = _run(mat, n_xi=101, n_eta=9, dt=1.0, t_end=600.0, h_break=0.01)
-        rate, window = thinning_rate(run.history["t"], run.history["h_min"])
         t, h = run.history["t"], run.history["h_min"]
+        rate, window = thinning_rate(t, h)
         tk = np.arange(0.0, t[-1], 10.0)
         hk = np.interp(tk, t, h)
         rec.update({"lam": lam, "thinning_rate": rate, "fit_window": window,

@@ -38,7 +38,7 @@ from ._config import ensure_x64
 from ._equilibrium import Thread, graph_curvature, interior_matrices
 from ._kinematics import slip_velocity_gradient
 from ._material import AbstractMaterial, Newtonian
-from ._validate import _concrete
+from ._validate import _concrete, check
 
 
 class Scene(eqx.Module, strict=True):
@@ -359,11 +359,10 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
     checkpoint left it, exactly for fixed steps (with ``rtol`` the step restarts at ``dt``).
     """
     ensure_x64()
-    for name, v in (("dt", dt), ("t_end", t_end), ("h_break", h_break), ("atol", atol)) + \
-            ((("rtol", rtol),) if rtol is not None else ()) + \
-            ((("dt_max", dt_max),) if dt_max is not None else ()):
-        if not (math.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be finite and positive, got {v}")
+    for name, v in (("dt", dt), ("t_end", t_end), ("h_break", h_break), ("atol", atol),
+                    ("rtol", rtol), ("dt_max", dt_max)):
+        if v is not None:
+            check(name, v, lower=0.0, lower_open=True)
     scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=eps)
     res, diag = _compiled(scene)
     hist = {k: [] for k in HISTORY}
@@ -432,8 +431,7 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
     newton = {"chord": True, "implicit": False, **(newton or {})}
     run = _bdf.integrate(res, u_init, jnp.zeros((0,)), material, t0=t0, t_end=t_end,
                          dt0=dt, dt_min=dt * 1e-3 if dt_min is None else dt_min,
-                         dt_max=dt if (dt_max is None and rtol is None) else dt_max,
-                         rtol=rtol, atol=atol,
+                         dt_max=dt_max, rtol=rtol, atol=atol,
                          events=(breakup, steady), newton=newton, on_step=on_step,
                          previous=previous)
     status, message = run.status, run.message
