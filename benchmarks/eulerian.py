@@ -56,6 +56,7 @@ def per_step(material, n_xi, n_eta, dt, n_steps):
             "unknowns": run.scene.block * n_xi, "dt": dt, "steps": steps,
             "compile_s": max(wall - wall2, 0.0), "step_s": wall2 / steps,
             "newton_per_step": float(np.mean(run2.history["newton_iterations"][1:])),
+            "factorizations_per_step": float(np.mean(run2.history["factorizations"][1:])),
             "status": run2.status, "peak_rss_gib": peak_gib()}
 
 
@@ -81,7 +82,8 @@ def main():
             out["steps"].append(rec)
             print(f"steps {rec['grid']:>8}: {rec['unknowns']} unknowns, compile "
                   f"{rec['compile_s']:.1f} s, {rec['step_s']:.2f} s/step, Newton "
-                  f"{rec['newton_per_step']:.1f}/step, peak {rec['peak_rss_gib']:.1f} GiB",
+                  f"{rec['newton_per_step']:.1f}/step, factorizations "
+                  f"{rec['factorizations_per_step']:.2f}/step, peak {rec['peak_rss_gib']:.1f} GiB",
                   flush=True)
 
     if "minimal" in args.parts:
@@ -196,6 +198,7 @@ def _summary(run, wall):
             "h_min_final": float(H["h_min"][-1]), "h_neck_final": float(H["h_neck"][-1]),
             "max_speed_final": float(H["max_speed"][-1]), "wall_s": wall,
             "steps": int(len(H["t"]) - 1), "rejected": int(run.rejected),
+            "factorizations": int(np.sum(H["factorizations"][1:])),
             "volume_drift": float(H["volume"][-1] / H["volume"][0] - 1)}
 
 

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
+from jax.lax import linalg as lax_linalg
 from jaxtyping import Array
 
 HALF = 2  # stencil half-width in columns
@@ -135,6 +136,29 @@ def matvec(J: BandedJacobian, x: Array, y: Array) -> tuple[Array, Array]:
 # --------------------------------------------------------------------------- block LU
 
 
+def _lu(A: Array) -> tuple[Array, Array]:
+    """Packed LU with partial pivoting, ``A[perm] = L U``, keeping the permutation itself:
+    ``jax.scipy.linalg.lu_solve`` rebuilds it from the pivots on every call, which costs
+    more than the triangular solves for the small diagonal blocks here."""
+    lu, _, perm = lax_linalg.lu(A)
+    return lu, perm
+
+
+def _lu_solve(lu: Array, perm: Array, v: Array, trans: bool = False) -> Array:
+    """``A^{-1} v`` (or ``A^{-T} v``) from :func:`_lu`; ``v`` (b,) or (b, k)."""
+    vec = v.ndim == 1
+    x = v[:, None] if vec else v
+    tri = lax_linalg.triangular_solve
+    if not trans:  # A = P^T L U
+        x = tri(lu, x[perm], left_side=True, lower=True, unit_diagonal=True)
+        x = tri(lu, x, left_side=True, lower=False)
+    else:  # A^T = U^T L^T P
+        x = tri(lu, x, left_side=True, lower=False, transpose_a=True)
+        x = tri(lu, x, left_side=True, lower=True, transpose_a=True, unit_diagonal=True)
+        x = jnp.zeros_like(x).at[perm].set(x)
+    return x[:, 0] if vec else x
+
+
 class _BandLU(eqx.Module, strict=True):
     """Block LU ``A = L U`` of a non-periodic block-banded matrix (half-width 2).
 
@@ -144,7 +168,7 @@ class _BandLU(eqx.Module, strict=True):
     """
 
     lu: Array  # (n, b, b) packed LU of the diagonal blocks A''_kk
-    piv: Array  # (n, b)
+    perm: Array  # (n, b) their row permutations
     upper: Array  # (n, 2, b, b): A''_{k,k+1}, A''_{k,k+2}
     lower: Array  # (n, 2, b, b): L_{k+1,k}, L_{k+2,k}
 
@@ -158,21 +182,19 @@ def _band_factor(bands: Array) -> _BandLU:
 
     def step(carry, k):
         rowk, rowk1 = carry  # row k: cols k..k+2 (3 blocks); row k+1: cols k..k+3 (4)
-        lu, piv = jsl.lu_factor(rowk[0])
-
-        def right_inv(M):  # M A''_kk^{-1}
-            return jsl.lu_solve((lu, piv), M.T, trans=1).T
-
-        L1 = right_inv(rowk1[0])
+        lu, perm = _lu(rowk[0])
         row2 = A[k + 2]  # untouched so far: cols k..k+4
-        L2 = right_inv(row2[0])
+        # [L1; L2] = [A''_{k+1,k}; A''_{k+2,k}] A''_kk^{-1}, one transposed solve for both
+        b = lu.shape[0]
+        L12 = _lu_solve(lu, perm, jnp.concatenate([rowk1[0], row2[0]], axis=0).T, trans=True).T
+        L1, L2 = L12[:b], L12[b:]
         new_k = jnp.stack([rowk1[1] - L1 @ rowk[1], rowk1[2] - L1 @ rowk[2], rowk1[3]])
         new_k1 = jnp.stack([row2[1] - L2 @ rowk[1], row2[2] - L2 @ rowk[2], row2[3], row2[4]])
-        return (new_k, new_k1), (lu, piv, rowk[1:], jnp.stack([L1, L2]))
+        return (new_k, new_k1), (lu, perm, rowk[1:], jnp.stack([L1, L2]))
 
     init = (A[0, HALF:], A[1, HALF - 1:])
-    _, (lu, piv, upper, lower) = jax.lax.scan(step, init, jnp.arange(n))
-    return _BandLU(lu=lu, piv=piv, upper=upper, lower=lower)
+    _, (lu, perm, upper, lower) = jax.lax.scan(step, init, jnp.arange(n))
+    return _BandLU(lu=lu, perm=perm, upper=upper, lower=lower)
 
 
 def _prev(arr, k, lag, slot):
@@ -182,7 +204,7 @@ def _prev(arr, k, lag, slot):
 
 def _band_solve(F: _BandLU, rhs: Array) -> Array:
     """Solve ``A x = rhs``; rhs (n, b) or (n, b, k)."""
-    n = F.piv.shape[0]
+    n = F.perm.shape[0]
     vec = rhs.ndim == 2
     r = rhs[..., None] if vec else rhs
     zero = jnp.zeros_like(r[0])
@@ -197,7 +219,7 @@ def _band_solve(F: _BandLU, rhs: Array) -> Array:
     def bwd(carry, k):  # U x = z
         x1, x2 = carry  # x_{k+1}, x_{k+2}
         v = z[k] - F.upper[k, 0] @ x1 - F.upper[k, 1] @ x2
-        x = jsl.lu_solve((F.lu[k], F.piv[k]), v)
+        x = _lu_solve(F.lu[k], F.perm[k], v)
         return (x, x1), x
 
     _, x = jax.lax.scan(bwd, (zero, zero), jnp.arange(n), reverse=True)
@@ -206,7 +228,7 @@ def _band_solve(F: _BandLU, rhs: Array) -> Array:
 
 def _band_solve_transpose(F: _BandLU, rhs: Array) -> Array:
     """Solve ``A^T x = rhs`` with the same factors: ``U^T w = rhs``, then ``L^T x = w``."""
-    n = F.piv.shape[0]
+    n = F.perm.shape[0]
     vec = rhs.ndim == 2
     r = rhs[..., None] if vec else rhs
     zero = jnp.zeros_like(r[0])
@@ -216,7 +238,7 @@ def _band_solve_transpose(F: _BandLU, rhs: Array) -> Array:
         U1 = _prev(F.upper, k, 1, 0)  # A''_{k-1,k}
         U2 = _prev(F.upper, k, 2, 1)  # A''_{k-2,k}
         v = r[k] - U1.T @ w1 - U2.T @ w2
-        w = jsl.lu_solve((F.lu[k], F.piv[k]), v, trans=1)
+        w = _lu_solve(F.lu[k], F.perm[k], v, trans=True)
         return (w, w1), w
 
     _, w = jax.lax.scan(fwd, (zero, zero), jnp.arange(n))
@@ -283,6 +305,17 @@ def _split(J: BandedJacobian):
     D_bot = jnp.concatenate([J.gu[:, ni:].reshape(m, 2 * b), J.gg], axis=1)
     D = jnp.concatenate([D_top, D_bot], axis=0)
     return bands, B, C, D
+
+
+def placeholder(n: int, b: int, m: int, *, periodic: bool = False,
+                dtype=jnp.float64) -> Factorization:
+    """Zero factors with the shapes of a factored (n, b, m) Jacobian: a stand-in where a
+    compiled function takes factors it will not use (the reuse of factors across steps)."""
+    J = BandedJacobian(bands=jnp.zeros((n, WIDTH, b, b), dtype), ug=jnp.zeros((n, b, m), dtype),
+                       gu=jnp.zeros((m, n, b), dtype), gg=jnp.zeros((m, m), dtype),
+                       periodic=periodic)
+    shapes = jax.eval_shape(factor, J)
+    return jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
 
 
 def factor(J: BandedJacobian) -> Factorization:

@@ -30,7 +30,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._newton import SUCCESS, newton_solve
+from ._banded import placeholder
+from ._newton import SUCCESS, _factor_at, newton_solve
 
 
 def bdf2_coefficients(dt, dt_prev, first):
@@ -42,7 +43,10 @@ def bdf2_coefficients(dt, dt_prev, first):
     return a0, a1, a2
 
 
-def _step(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, newton_kw):
+def _step(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, newton_kw,
+          factors=None, fresh=True):
+    """One BDF2 step. With ``factors`` (of an earlier step's Jacobian) Newton starts from
+    them unless ``fresh``, in which case the Jacobian is factored at the predictor first."""
     a0, a1, a2 = bdf2_coefficients(dt, dt_prev, first)
     t1 = t + dt
 
@@ -53,18 +57,25 @@ def _step(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, newton_
     # predictor: linear extrapolation (constant on the first step)
     w = dt / jnp.where(first, dt, dt_prev)
     guess = jnp.where(first, u, u + w * (u - u_prev))
-    return newton_solve(F, guess, g, args, periodic=periodic, **newton_kw), guess
+    if factors is None:
+        return newton_solve(F, guess, g, args, periodic=periodic, **newton_kw), guess
+    fac = jax.lax.cond(fresh, lambda: _factor_at(F, guess, g, args, periodic), lambda: factors)
+    sol = newton_solve(F, guess, g, args, periodic=periodic, factors=fac, **newton_kw)
+    sol = eqx.tree_at(lambda s: s.factorizations, sol,
+                      sol.factorizations + jnp.asarray(fresh, jnp.int32))
+    return sol, guess
 
 
 class Run(eqx.Module, strict=True):
     """A run: ``t`` (accepted times, t[0] = t0), the states ``u``/``g`` at those times, Newton
-    iterations and the step used for each, counts of rejected steps, and ``status``
-    (``completed``, ``event``, ``failed``) with a ``message``."""
+    iterations, Jacobian factorizations and the step used for each, counts of rejected
+    steps, and ``status`` (``completed``, ``event``, ``failed``) with a ``message``."""
 
     t: np.ndarray
     u: np.ndarray
     g: np.ndarray
     newton_iterations: np.ndarray
+    factorizations: np.ndarray
     dt: np.ndarray
     rejected: int
     status: str
@@ -75,13 +86,21 @@ class Run(eqx.Module, strict=True):
 _STEPS: dict = {}
 
 
+_MAX_COMPILED = 16
+
+
 def _jitted_step(residual, periodic, newton_kw):
     """One compiled step per (residual, options): a second run of the same residual with
-    other ``args`` (parameter values) reuses the compiled code."""
+    other ``args`` (parameter values) reuses the compiled code. The cache keeps the
+    ``_MAX_COMPILED`` most recently used steps."""
     key = (residual, periodic, tuple(sorted(newton_kw.items())))
-    if key not in _STEPS:
-        _STEPS[key] = eqx.filter_jit(lambda u, up, g, t, dt, dtp, first, args: _step(
-            residual, u, up, g, t, dt, dtp, first, args, periodic, newton_kw))
+    if key in _STEPS:
+        _STEPS[key] = _STEPS.pop(key)  # most recently used last
+    else:
+        while len(_STEPS) >= _MAX_COMPILED:
+            _STEPS.pop(next(iter(_STEPS)))
+        _STEPS[key] = eqx.filter_jit(lambda u, up, g, t, dt, dtp, first, args, fac, fresh: _step(
+            residual, u, up, g, t, dt, dtp, first, args, periodic, newton_kw, fac, fresh))
     return _STEPS[key]
 
 
@@ -90,13 +109,20 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
               periodic: bool = False, events=(), rtol: float | None = None,
               atol: float = 1e-8, shrink: float = 0.5, grow: float = 1.5,
               newton: dict | None = None, max_steps: int = 100_000,
+              reuse_factors: bool = False, reuse_change: float = 0.2,
               on_step=None, previous=None) -> Run:
     """Integrate from ``t0`` to ``t_end`` (see the module docstring).
 
     Without ``rtol`` the step stays ``dt0`` except after rejections, when it grows back by
     ``grow`` per accepted step. ``newton`` holds options for :func:`newton_solve`.
-    ``on_step(t, u, g, newton_iterations)`` is called after every accepted step (progress,
-    checkpoints).
+    ``reuse_factors`` (with ``newton={"chord": True}``) starts each step's Newton iteration
+    from the previous step's Jacobian factors instead of refactoring at the predictor; they
+    are refreshed when the BDF coefficient ``a0/dt`` changes by more than ``reuse_change``
+    (relative), when chord iteration stops contracting, and before a failed step is retried.
+    The converged solution meets the same Newton tolerances either way: only the number of
+    factorizations (the expensive part at large grids) changes.
+    ``on_step(t, u, g, newton_iterations, factorizations)`` is called after every accepted
+    step (progress, checkpoints).
     ``previous = (u_prev, dt_prev)`` resumes a run mid-way: the first step is then BDF2 on
     the saved previous state instead of BDF1, so a resumed run repeats an uninterrupted one.
     """
@@ -107,6 +133,10 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     newton_kw = dict(newton or {})
     step = _jitted_step(residual, periodic, newton_kw)
     ts, us, gs, its, dts = [t0], [np.asarray(u0)], [np.asarray(g0)], [0], [0.0]
+    nfs = [0]
+    fac = placeholder(*np.shape(u0), np.shape(g0)[0], periodic=periodic,
+                      dtype=jnp.asarray(u0).dtype)
+    fac_coef = None  # a0/dt of the held factors; None: nothing usable held
     u, g = jnp.asarray(u0), jnp.asarray(g0)
     u_prev, t, dt, dt_prev, first = u, t0, dt0, dt0, True
     if previous is not None:
@@ -119,8 +149,16 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         dt = min(dt, t_end - t, dt_max)
         # times as arrays: Python floats would be static under filter_jit (one compile per dt)
         f64 = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
-        sol, _ = step(u, u_prev, g, f64(t), f64(dt), f64(dt_prev), first, args)
+        a0 = float(bdf2_coefficients(dt, dt_prev, first)[0])
+        fresh = not (reuse_factors and fac_coef is not None
+                     and abs(a0 / dt - fac_coef) <= reuse_change * fac_coef)
+        # ``first`` traced too: one compiled step serves the BDF1 start and the BDF2 steps
+        sol, _ = step(u, u_prev, g, f64(t), f64(dt), f64(dt_prev), jnp.asarray(first), args,
+                      fac, jnp.asarray(fresh))
         ok = int(sol.result) == SUCCESS and bool(jnp.all(jnp.isfinite(sol.u)))
+        if not ok and not fresh:
+            fac_coef = None  # retry the same step with a fresh Jacobian before shrinking
+            continue
         err = 0.0
         if ok and rtol is not None and len(ts) >= 3:
             # Milne device: quadratic extrapolation through the last three accepted states
@@ -135,6 +173,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
             err = float(jnp.sqrt(jnp.mean((2 / 11 * (sol.u - pred) / scale) ** 2)))
             ok = err <= 1.0
         if not ok:
+            fac_coef = None
             rejected += 1
             dt *= shrink
             if dt < dt_min:
@@ -149,9 +188,11 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         us.append(np.asarray(u))
         gs.append(np.asarray(g))
         its.append(int(sol.iterations))
+        nfs.append(int(sol.factorizations))
         dts.append(dt)
+        fac, fac_coef = sol.factors, a0 / dt
         if on_step is not None:
-            on_step(t, u, g, int(sol.iterations))
+            on_step(t, u, g, int(sol.iterations), int(sol.factorizations))
         hit = [i for i, ev in enumerate(events) if bool(ev(t, u, g))]
         if hit:
             status, message = "event", f"event {hit[0]} at t = {t:.6g}"
@@ -163,8 +204,8 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     else:
         status, message = "failed", f"max_steps = {max_steps} reached at t = {t:.6g}"
     return Run(t=np.array(ts), u=np.stack(us), g=np.stack(gs), newton_iterations=np.array(its),
-               dt=np.array(dts), rejected=rejected, status=status, message=message,
-               wall_time=time.perf_counter() - start)
+               factorizations=np.array(nfs), dt=np.array(dts), rejected=rejected,
+               status=status, message=message, wall_time=time.perf_counter() - start)
 
 
 def integrate_fixed(residual, u0, g0, args, *, t0, dt, n_steps: int, periodic: bool = False,

@@ -301,7 +301,8 @@ def diagnostics(scene: Scene, u, material) -> dict:
 
 
 HISTORY = ("t", "h_min", "h_neck", "h_bulge", "volume", "kinetic", "elastic", "surface",
-           "viscous_dissipation", "polymer_dissipation", "max_speed", "newton_iterations", "dt")
+           "viscous_dissipation", "polymer_dissipation", "max_speed", "newton_iterations",
+           "factorizations", "dt")
 
 
 class Collapse(eqx.Module, strict=True):
@@ -338,8 +339,8 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
              dt_min: float | None = None, dt_max: float | None = None,
              rtol: float | None = None, atol: float = 1e-6, h_break: float = 0.02,
              steady_speed: float = 1e-6, snapshot_every: int = 50, newton: dict | None = None,
-             checkpoint=None, checkpoint_every: float = 120.0, resume=None,
-             progress=None) -> Collapse:
+             reuse_factors: bool = True, checkpoint=None, checkpoint_every: float = 120.0,
+             resume=None, progress=None) -> Collapse:
     """Run the thread scene from rest (eq. h0) with ``material`` (``eta_s`` is Oh).
 
     BDF2 with step ``dt`` (halved on Newton failure down to ``dt_min``, grown back after).
@@ -347,7 +348,9 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
     components weighted by ``atol + rtol |u|``; ``dt`` is then the first step and ``dt_max``
     the largest). With ``lam = inf`` the conformation tensor remembers the whole history, so
     the time-step error of the fast collapse stays in the final shape: choose ``dt`` for the
-    collapse, not for the plateau.
+    collapse, not for the plateau. ``reuse_factors`` starts each step's chord Newton iteration
+    from the previous step's Jacobian factors (see :func:`jaxvisco._bdf.integrate`): same
+    tolerances, far fewer factorizations; ``history["factorizations"]`` counts them per step.
 
     Stops with status ``breakup`` when ``h_min < h_break``, ``steady`` when the largest speed
     falls below ``steady_speed`` after the thread has moved, ``failed`` when Newton cannot
@@ -376,7 +379,9 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
         t0 = float(ck["t"])
         previous = (ck["u_prev"], float(ck["dt_prev"])) if float(ck["dt_prev"]) > 0 else None
         for k in HISTORY:
-            hist[k] = list(ck["history_" + k])
+            # checkpoints from before a history column existed: NaN for that column
+            hist[k] = list(ck["history_" + k]) if "history_" + k in ck else \
+                [float("nan")] * len(ck["history_t"])
         snaps_t, snaps = list(ck["snapshot_times"]), list(ck["snapshots"])
     else:
         u_init = scene.initial_state()
@@ -385,10 +390,11 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
              np.asarray(previous[0]), "dt_prev": 0.0 if previous is None else previous[1],
              "steps": 0, "saved": time.perf_counter()}
 
-    def record(t, u, it, dtv):
+    def record(t, u, it, nf, dtv):
         dg = {k: float(v) for k, v in diag(u, material).items()}
+        extra = {"t": t, "newton_iterations": it, "factorizations": nf, "dt": dtv}
         for k in HISTORY:
-            hist[k].append({"t": t, "newton_iterations": it, "dt": dtv}.get(k, dg.get(k)))
+            hist[k].append(extra.get(k, dg.get(k)))
         return dg
 
     def save():
@@ -403,14 +409,14 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
         state["saved"] = time.perf_counter()
 
     if resume is None:
-        record(t0, u_init, 0, 0.0)
+        record(t0, u_init, 0, 0, 0.0)
 
-    def on_step(t, u, g, it):
+    def on_step(t, u, g, it, nf):
         t = float(t)
         state["u_prev"], state["u"] = state["u"], np.asarray(u)
         state["dt_prev"], state["t"] = t - state["t"], t
         state["steps"] += 1
-        dg = record(t, u, it, state["dt_prev"])
+        dg = record(t, u, it, nf, state["dt_prev"])
         if state["steps"] % snapshot_every == 0:
             snaps_t.append(t)
             snaps.append(np.asarray(u))
@@ -427,12 +433,14 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
             max(hist["max_speed"]) > 100 * steady_speed
 
     t_start = time.perf_counter()
-    # chord Newton inside a step; no implicit-function step (collapse is not differentiated)
+    # chord Newton inside a step, starting from the last step's factors; no implicit-function
+    # step (collapse is not differentiated)
     newton = {"chord": True, "implicit": False, **(newton or {})}
     run = _bdf.integrate(res, u_init, jnp.zeros((0,)), material, t0=t0, t_end=t_end,
                          dt0=dt, dt_min=dt * 1e-3 if dt_min is None else dt_min,
                          dt_max=dt_max, rtol=rtol, atol=atol,
                          events=(breakup, steady), newton=newton, on_step=on_step,
+                         reuse_factors=reuse_factors,
                          previous=previous)
     status, message = run.status, run.message
     if status == "event":

@@ -82,6 +82,23 @@ def test_second_order_on_moving_mapped_domain():
     assert np.max(np.abs(ref - np.asarray(exact_end))) < 1e-2
 
 
+def test_reused_factors_give_the_same_solution_with_fewer_factorizations():
+    """Chord Newton from the previous step's factors converges to the same tolerances as
+    Newton from fresh factors: the runs agree to the Newton tolerance (rtol 1e-10), and the
+    Jacobian is factored on far fewer steps."""
+    u0 = exact(0.0, height(0.0) * ETA, XI)
+    kw = dict(t0=0.0, t_end=0.8, dt0=0.8 / 32, newton={"chord": True})
+    fresh = _bdf.integrate(diffusion_residual, u0, jnp.zeros(0), None, **kw)
+    reused = _bdf.integrate(diffusion_residual, u0, jnp.zeros(0), None, reuse_factors=True,
+                            **kw)
+    assert reused.status == fresh.status == "completed"
+    np.testing.assert_allclose(reused.u, fresh.u, rtol=0, atol=1e-9)
+    assert fresh.factorizations[1:].min() >= 1  # every step factors at its predictor
+    # the first two steps differ in a0/dt (BDF1 then BDF2): both factor; later ones reuse
+    assert reused.factorizations[1:].sum() < fresh.factorizations[1:].sum() / 4
+    assert reused.rejected == 0
+
+
 def cubic_decay(u_dot, u, gl, t, k):
     """u' = -k u^3 on every node (stiff for large k u^2): u = u0 / sqrt(1 + 2 k u0^2 t)."""
     return u_dot + k * u**3 + 0.0 * g.d2_xi(u, g.Grid(5, 3)), gl
