@@ -33,6 +33,7 @@ import numpy as np
 from _common import peak_gib, write_json
 
 import jaxvisco as jv
+from jaxvisco import _bdf
 from jaxvisco import _eulerian as eu
 
 FIG3 = dict(G=0.0119, Oh=0.79, eps=0.05)
@@ -47,16 +48,25 @@ def per_step(material, n_xi, n_eta, dt, n_steps):
     run = eu.collapse(material, eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, dt=dt,
                       t_end=dt * n_steps)
     wall = time.perf_counter() - t0
+    stamps = []
     t0 = time.perf_counter()
     run2 = eu.collapse(material, eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, dt=dt,
-                       t_end=dt * n_steps)
+                       t_end=dt * n_steps, progress=lambda *a: stamps.append(time.perf_counter()))
     wall2 = time.perf_counter() - t0
     steps = len(run2.history["t"]) - 1
+    # wall time of the steps that reused the factors (no factorization) and of those that
+    # factored: what a long run costs per step once the Jacobian settles, and at worst
+    each = np.diff(np.concatenate([[t0], stamps]))
+    nf = run2.history["factorizations"][1:]
+    reuse = each[nf == 0]
+    fresh = each[nf > 0]
     return {"grid": f"{n_eta}x{n_xi}", "unknowns_per_column": run.scene.block,
             "unknowns": run.scene.block * n_xi, "dt": dt, "steps": steps,
             "compile_s": max(wall - wall2, 0.0), "step_s": wall2 / steps,
+            "step_s_reusing_factors": float(np.median(reuse)) if reuse.size else float("nan"),
+            "step_s_factoring": float(np.median(fresh)) if fresh.size else float("nan"),
             "newton_per_step": float(np.mean(run2.history["newton_iterations"][1:])),
-            "factorizations_per_step": float(np.mean(run2.history["factorizations"][1:])),
+            "factorizations_per_step": float(np.mean(nf)),
             "status": run2.status, "peak_rss_gib": peak_gib()}
 
 
@@ -65,7 +75,8 @@ def main():
     p.add_argument("--parts", nargs="+", default=["steps", "minimal", "scene", "convergence",
                                                   "models", "extremes"])
     p.add_argument("--grids", nargs="+", default=["11x301", "11x801", "22x1000"])
-    p.add_argument("--ladder", nargs="+", default=["9x201:0.5", "9x201:0.25", "9x201:0.125"],
+    p.add_argument("--ladder", nargs="+",
+                   default=["9x101:0.25", "9x101:0.1", "9x201:0.1", "9x201:0.05"],
                    help="n_eta x n_xi : dt, coarsest first, the last is the reference")
     p.add_argument("--t-end", type=float, default=60.0)
     p.add_argument("--ladders", nargs="+", default=["xi", "eta", "dt"],
@@ -78,10 +89,13 @@ def main():
         out["steps"] = []
         for g in args.grids:
             ne, nx = (int(v) for v in g.split("x"))
-            rec = per_step(fig3(), nx, ne, 0.05, 3)
+            # 5 steps: the first two always factor (BDF1, then BDF2's a0), later ones reuse
+            rec = per_step(fig3(), nx, ne, 0.05, 5)
             out["steps"].append(rec)
             print(f"steps {rec['grid']:>8}: {rec['unknowns']} unknowns, compile "
-                  f"{rec['compile_s']:.1f} s, {rec['step_s']:.2f} s/step, Newton "
+                  f"{rec['compile_s']:.1f} s, {rec['step_s']:.2f} s/step (reusing factors "
+                  f"{rec['step_s_reusing_factors']:.2f}, factoring {rec['step_s_factoring']:.2f}),"
+                  f" Newton "
                   f"{rec['newton_per_step']:.1f}/step, factorizations "
                   f"{rec['factorizations_per_step']:.2f}/step, peak {rec['peak_rss_gib']:.1f} GiB",
                   flush=True)
@@ -100,6 +114,9 @@ def main():
         for item in args.ladder:
             g, dt = item.split(":")
             ne, nx = (int(v) for v in g.split("x"))
+            # each rung's wall time includes its compilation, as from a fresh process
+            eu._COMPILED.clear()
+            _bdf._STEPS.clear()
             t0 = time.perf_counter()
             run = eu.collapse(fig3(), eps=FIG3["eps"], n_xi=nx, n_eta=ne, dt=float(dt),
                               t_end=args.t_end, steady_speed=1e-6)
@@ -108,10 +125,11 @@ def main():
             print(f"scene {item:>12}: {run.status} ({run.message}), h_min final "
                   f"{run.history['h_min'][-1]:.6f}, wall {wall:.0f} s", flush=True)
         ref_t, ref_h = runs[-1][1].history["t"], runs[-1][1].history["h_min"]
-        # Fig. 5: the final shape against the converged elastic equilibrium (11 x 601)
+        # Fig. 5: the final shape against the converged elastic equilibrium (11 x 1001; at the
+        # thread/drop junction 601 points are still 3.6e-3 off, 801 points 7.5e-4)
         from scipy.interpolate import CubicSpline
 
-        eq = jv.elastic_equilibrium(FIG3["G"], n_xi=601, n_eta=11).at(FIG3["G"])
+        eq = jv.elastic_equilibrium(FIG3["G"], n_xi=1001, n_eta=11).at(FIG3["G"])
         h_eq = CubicSpline(eq.z_surface, eq.h, bc_type="clamped")
         recs = []
         for item, run, wall in runs:
@@ -123,7 +141,8 @@ def main():
                    "h_min_change_last_10": float(h[-1] - np.interp(t[-1] - 10, t, h)),
                    "max_h_difference_to_equilibrium": float(np.max(np.abs(
                        np.asarray(run.scene.split(run.u)[3]) - h_eq(run.scene.grid.xi)))),
-                   "neck_difference_to_equilibrium": float(run.history["h_neck"][-1] - eq.h[0])}
+                   "neck_difference_to_equilibrium": float(run.history["h_neck"][-1] - eq.h[0]),
+                   "h_min_difference_to_equilibrium": float(h[-1] - np.min(eq.h))}
             recs.append(rec)
         out["fig3_ladder"] = recs
         for r in recs:
@@ -233,9 +252,12 @@ def models(n_xi=201, n_eta=9, dt=0.5):
     for name, mat in (("oldroyd_b", jv.OldroydB(0.0395, lam, 3.16)),
                       ("fene_p_L10", jv.FENEP(0.0395, lam, 10.0, 3.16)),
                       ("giesekus_alpha0.2", jv.Giesekus(0.0395, lam, 0.2, 3.16))):
-        run, rec = _run(mat, n_xi=101, n_eta=9, dt=1.0, t_end=600.0, h_break=0.01)
+        run, rec = _run(mat, n_xi=n_xi, n_eta=n_eta, dt=dt, t_end=600.0, h_break=0.01)
         t, h = run.history["t"], run.history["h_min"]
-        rate, window = thinning_rate(t, h)
+        # the elasto-capillary window: the thread has formed (the local rate of the Oldroyd-B
+        # run varies by < 2% per 10 time units below h = 0.15) and not yet pinched at the
+        # junction with the drop (from h ~ 0.06 on 9 x 201)
+        rate, window = thinning_rate(t, h, lo=0.15, hi=0.07)
         tk = np.arange(0.0, t[-1], 10.0)
         hk = np.interp(tk, t, h)
         rec.update({"lam": lam, "thinning_rate": rate, "fit_window": window,
@@ -248,10 +270,10 @@ def models(n_xi=201, n_eta=9, dt=0.5):
     return res
 
 
-def extremes(n_xi=101, n_eta=9):
+def extremes(n_xi=201, n_eta=9):
     res = {}
-    cases = [("Oh0.1", jv.OldroydB(FIG3["G"], float("inf"), 0.1), dict(dt=0.2, t_end=80.0)),
-             ("Oh0.01", jv.OldroydB(FIG3["G"], float("inf"), 0.01), dict(dt=0.2, t_end=80.0)),
+    cases = [("Oh0.1", jv.OldroydB(FIG3["G"], float("inf"), 0.1), dict(dt=0.1, t_end=80.0)),
+             ("Oh0.01", jv.OldroydB(FIG3["G"], float("inf"), 0.01), dict(dt=0.1, t_end=80.0)),
              ("Oh10", jv.OldroydB(FIG3["G"], float("inf"), 10.0), dict(dt=1.0, t_end=400.0)),
              ("eps1e-4", jv.OldroydB(FIG3["G"], float("inf"), FIG3["Oh"]),
               dict(dt=1.0, t_end=150.0, eps=1e-4))]

@@ -436,8 +436,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--nxi", type=int, default=201,
                    help="xi points (Fig. 3: 101 under-resolves the thread/drop junction)")
     c.add_argument("--neta", type=int, default=9, help="Chebyshev eta points")
-    c.add_argument("--dt", type=float, default=0.25,
-                   help="time step (Fig. 3: the plateau moves by 3e-3 from dt 0.5 to 0.25)")
+    c.add_argument("--dt", type=float, default=0.1,
+                   help="time step (Fig. 3: lam = inf keeps the collapse's dt^2 error; the "
+                        "plateau is 2.2e-3 off at dt 0.25, 3.9e-4 at 0.1, 9e-5 at 0.05)")
     c.add_argument("--t-end", type=float, default=60.0,
                    help="end time (60: the Fig. 3 thread has collapsed onto its plateau)")
     c.add_argument("--rtol", type=float, default=None,

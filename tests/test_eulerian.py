@@ -188,17 +188,48 @@ def test_failed_run_keeps_its_history_and_describes_the_last_state():
 
 
 @pytest.mark.slow
-def test_fig3_thread_rests_on_a_plateau_near_the_elastic_equilibrium():
-    """Fig. 3a / Fig. 5 at G = 0.0119 (9 x 201, dt = 0.25, about 4 minutes): the thread
-    collapses onto a plateau that stays flat, close to the converged Lagrangian equilibrium.
-    The remaining gap is mostly the time-step error of the collapse, which lam = inf never
-    forgets: the plateau moves by 3.2e-3 from dt = 0.5 to dt = 0.25 (measured)."""
+def test_fig3_thread_rests_on_the_elastic_equilibrium():
+    """Fig. 3a / Fig. 5 at G = 0.0119 (9 x 201, dt = 0.1 and 0.05 to t = 60; about 4 minutes
+    with the equilibrium): the thread collapses onto a plateau that stays flat and has the
+    shape of the converged Lagrangian equilibrium (1001 points). With lam = inf the
+    time-step error of the collapse stays in the final shape, so the comparison is made at
+    the smaller dt and, for h_min, after removing the dt^2 error by Richardson extrapolation."""
     mat = jv.OldroydB(0.0119, float("inf"), 0.79)
-    run = eu.collapse(mat, eps=0.05, n_xi=201, n_eta=9, dt=0.25, t_end=60.0)
+    runs = [eu.collapse(mat, eps=0.05, n_xi=201, n_eta=9, dt=dt, t_end=60.0)
+            for dt in (0.1, 0.05)]
+    for run in runs:
+        assert run.status == "completed", run.message
+        t, h = run.history["t"], run.history["h_min"]
+        assert abs(h[-1] - np.interp(50.0, t, h)) < 1e-4  # measured 2.5e-5 (still settling)
+    st = jv.elastic_equilibrium(0.0119, n_xi=1001, n_eta=11).at(0.0119)
+    from scipy.interpolate import CubicSpline
+
+    h_eq = CubicSpline(st.z_surface, st.h, bc_type="clamped")
+    fine = runs[1]
+    h = np.asarray(fine.scene.split(fine.u)[3])
+    # Fig. 5, "identical": 1e-3 everywhere (measured 7.1e-4, at the thread/drop junction,
+    # where the 1001-point equilibrium itself still moves by 7.5e-4 from 801 points)
+    assert np.max(np.abs(h - h_eq(fine.scene.grid.xi))) < 1e-3
+    h1, h2 = (r.history["h_min"][-1] for r in runs)
+    # dt^2 extrapolation: measured 5e-6 from the equilibrium's 0.180208 (the 801- and
+    # 1001-point equilibria agree to 1e-6 there); what is left is the O(dt^3) error and
+    # the last of the settling (2.5e-5 over the last 10 time units, decaying)
+    assert abs(h2 + (h2 - h1) / 3 - st.h.min()) < 5e-5
+    assert abs(h2 - st.h.min()) < 2e-4  # dt = 0.05 alone: measured 9.3e-5
+
+
+@pytest.mark.slow
+def test_finite_lam_thread_thins_at_the_elasto_capillary_rate():
+    """Oldroyd-B with lam = 60, Oh = 3.16, G = 0.0395 (9 x 201, dt = 0.5, about 5 minutes):
+    once the thread has formed, h_min decays like exp(-t / (3 lam)) (the paper's section
+    "Collapse of a cylinder"). The local rate approaches 1/(3 lam) from above: measured
+    1.04 at h = 0.18 and 1.02 at h = 0.1, times 1/(3 lam); the fit below gives 1.02."""
+    lam = 60.0
+    run = eu.collapse(jv.OldroydB(0.0395, lam, 3.16), eps=0.05, n_xi=201, n_eta=9, dt=0.5,
+                      t_end=320.0, h_break=0.01)
     assert run.status == "completed", run.message
     t, h = run.history["t"], run.history["h_min"]
-    assert abs(h[-1] - np.interp(50.0, t, h)) < 1e-4  # measured 1e-5
-    st = jv.elastic_equilibrium(0.0119, n_xi=601, n_eta=11).at(0.0119)
-    # measured 2.2e-3 (h_min 0.18238 against 0.18021); a dt^2 extrapolation from dt = 0.5
-    # and 0.25 leaves 1.1e-3, the equilibrium's and this grid's own errors
-    assert abs(h[-1] - st.h.min()) < 3e-3
+    sel = (h < 0.15) & (h > 0.07)  # after the thread forms, before it pinches at the drop
+    assert sel.sum() > 100
+    rate = -np.polyfit(t[sel], np.log(h[sel]), 1)[0]
+    assert rate * 3 * lam == pytest.approx(1.0, abs=0.05)
