@@ -21,7 +21,6 @@ columns (which carry the wrap-around corners) form a border eliminated by a Schu
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import numpy as np
 from jax.lax import linalg as lax_linalg
 from jaxtyping import Array
@@ -268,7 +267,7 @@ class Factorization(eqx.Module, strict=True):
     C: Array  # (s, n_int, b): border rows, interior columns
     AinvB: Array  # (n_int, b, s)
     S_lu: Array
-    S_piv: Array
+    S_perm: Array
     n: int = eqx.field(static=True)
     b: int = eqx.field(static=True)
     m: int = eqx.field(static=True)
@@ -326,8 +325,8 @@ def factor(J: BandedJacobian) -> Factorization:
     s = D.shape[0]
     AinvB = _band_solve(band, B) if s else B
     S = D - jnp.einsum("sjb,jbt->st", C, AinvB)
-    S_lu, S_piv = jsl.lu_factor(S) if s else (S, jnp.zeros((0,), jnp.int32))
-    return Factorization(band=band, B=B, C=C, AinvB=AinvB, S_lu=S_lu, S_piv=S_piv, n=n, b=b,
+    S_lu, S_perm = _lu(S) if s else (S, jnp.zeros((0,), jnp.int32))
+    return Factorization(band=band, B=B, C=C, AinvB=AinvB, S_lu=S_lu, S_perm=S_perm, n=n, b=b,
                          m=m, periodic=J.periodic)
 
 
@@ -349,7 +348,7 @@ def solve(F: Factorization, r: Array, rg: Array) -> tuple[Array, Array]:
     z = _band_solve(F.band, ri)
     if rs.shape[0] == 0:
         return _from_interior(F, z, rs)
-    t = jsl.lu_solve((F.S_lu, F.S_piv), rs - jnp.einsum("sjb,jb->s", F.C, z))
+    t = _lu_solve(F.S_lu, F.S_perm, rs - jnp.einsum("sjb,jb->s", F.C, z))
     xi = z - F.AinvB @ t
     return _from_interior(F, xi, t)
 
@@ -361,6 +360,6 @@ def solve_transpose(F: Factorization, r: Array, rg: Array) -> tuple[Array, Array
         return _from_interior(F, _band_solve_transpose(F.band, ri), rs)
     # [[A^T, C^T], [B^T, D^T]]: Schur complement S^T = D^T - B^T A^{-T} C^T
     w = _band_solve_transpose(F.band, ri)
-    t = jsl.lu_solve((F.S_lu, F.S_piv), rs - jnp.einsum("jbs,jb->s", F.AinvB, ri), trans=1)
+    t = _lu_solve(F.S_lu, F.S_perm, rs - jnp.einsum("jbs,jb->s", F.AinvB, ri), trans=True)
     xi = w - _band_solve_transpose(F.band, jnp.einsum("sjb,s->jb", F.C, t))
     return _from_interior(F, xi, t)

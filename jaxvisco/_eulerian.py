@@ -359,7 +359,9 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
     ``progress(t, h_min, dt, newton_iterations, max_speed)`` is called after each step. With
     ``checkpoint`` (a file path) the run state is written there every ``checkpoint_every``
     seconds of wall time and at the end; ``resume`` (such a file) continues a run where its
-    checkpoint left it, exactly for fixed steps (with ``rtol`` the step restarts at ``dt``).
+    checkpoint left it: for fixed steps the same steps, with the same result to the Newton
+    tolerance (the resumed run refactors at its first step; with ``rtol`` the step restarts
+    at ``dt``).
     """
     ensure_x64()
     for name, v in (("dt", dt), ("t_end", t_end), ("h_break", h_break), ("atol", atol),
