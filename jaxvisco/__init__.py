@@ -9,9 +9,9 @@ viscoelasticity and elasticity": an energy W(A), a relaxation law, a slip parame
 
 from . import _config  # noqa: F401  (enables x64 first)
 from . import rheometry as rheometry
+from ._axisym import Thread as Thread
 from ._equilibrium import Continuation as Continuation
 from ._equilibrium import EquilibriumState as EquilibriumState
-from ._equilibrium import Thread as Thread
 from ._equilibrium import elastic_equilibrium as elastic_equilibrium
 from ._eulerian import Collapse as Collapse
 from ._eulerian import Scene as Scene

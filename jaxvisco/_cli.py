@@ -358,7 +358,7 @@ def cmd_collapse(args) -> int:
                        dt_max=args.dt_max, steady_speed=args.steady_speed,
                        checkpoint=out / "checkpoint.npz",
                        checkpoint_every=args.checkpoint_every, resume=resume,
-                       progress=progress)
+                       progress=progress, polymer_field=args.polymer_field)
     except ValueError as e:
         raise CLIError(str(e)) from None
     H = run.history
@@ -374,7 +374,9 @@ def cmd_collapse(args) -> int:
                "steps": int(len(H["t"]) - 1), "rejected_steps": run.rejected,
                "wall_time_s": run.wall_time,
                "volume_drift": float(H["volume"][-1] / H["volume"][0] - 1),
-               "unknowns_per_column": run.scene.block}
+               "unknowns_per_column": run.scene.block,
+               "polymer_field": ("labels" if run.scene.labels else
+                                 "conformation" if run.scene.polymer else "none")}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(f"  {run.status}: {run.message}; wrote {out}/history.csv, summary.json, "
           f"snapshots.npz, checkpoint.npz, {', '.join(p.name for p in paths)}")
@@ -449,6 +451,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--h-break", type=float, default=0.02, help="breakup threshold on h_min")
     c.add_argument("--checkpoint-every", type=float, default=120.0,
                    help="seconds of wall time between checkpoints")
+    c.add_argument("--polymer-field", default="auto",
+                   choices=("auto", "labels", "conformation"),
+                   help="lam = inf with a = +-1: advect the reference map (labels, stable at "
+                        "rest; the auto choice) or A itself (the paper's method I)")
     c.add_argument("--out", default="results/collapse", help="output folder")
     c.add_argument("--resume", help="continue the run saved in this folder")
     c.set_defaults(func=cmd_collapse)

@@ -38,85 +38,18 @@ from jaxtyping import Array
 
 from . import _grid as gr
 from . import _newton as nw
+from ._axisym import (
+    Thread,
+    fejer2_weights,
+    graph_curvature,
+    graph_gradient,
+    interior_matrices,
+    surface_frame,
+    traction_balance,
+)
 from ._config import ensure_x64
 from ._material import AbstractEnergy, NeoHookean
 from ._validate import check
-
-# --------------------------------------------------------------------------- eta tools
-
-
-def fejer2_weights(n: int) -> np.ndarray:
-    """Fejer's second rule on the interior Chebyshev points ``chebyshev_points(n)[1:-1]``
-    for ``int_0^1``: exact for polynomials of degree n - 3 (n - 2 when n is odd)."""
-    N = n - 1
-    theta = np.pi * np.arange(1, N) / N
-    j = np.arange(1, N // 2 + 1)
-    s = np.sin(np.outer(theta, 2 * j - 1)) / (2 * j - 1)
-    w = 4 * np.sin(theta) / N * s.sum(axis=1)
-    return 0.5 * w
-
-
-def _barycentric(x: np.ndarray):
-    w = np.array([1.0 / np.prod(x[j] - np.delete(x, j)) for j in range(len(x))])
-    return w
-
-
-def interior_matrices(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """For a polynomial given at the interior Chebyshev points: its eta-derivative at those
-    points (n-2, n-2) and its values at all n points (n, n-2)."""
-    eta = gr.chebyshev_points(n)
-    x = eta[1:-1]
-    w = _barycentric(x)
-    m = len(x)
-    D = np.zeros((m, m))
-    for i in range(m):
-        for j in range(m):
-            if i != j:
-                D[i, j] = (w[j] / w[i]) / (x[i] - x[j])
-        D[i, i] = -D[i].sum()
-    E = np.zeros((n, m))
-    for k, e in enumerate(eta):
-        hit = np.isclose(e, x, rtol=0, atol=1e-15)
-        if hit.any():
-            E[k, np.argmax(hit)] = 1.0
-        else:
-            c = w / (e - x)
-            E[k] = c / c.sum()
-    return D, E
-
-
-# --------------------------------------------------------------------------- the problem
-
-
-class Thread(eqx.Module, strict=True):
-    """The reference thread: grid, perturbation ``eps`` and ``h0(xi)`` with its derivatives.
-    Validated at construction: ``0 <= eps < 1`` (else the thread vanishes at the neck)."""
-
-    grid: gr.Grid
-    eps: float = eqx.field(static=True)
-
-    def __init__(self, n_xi: int = 301, n_eta: int = 11, *, eps: float = 0.05):
-        if int(n_xi) != n_xi or n_xi < 6:
-            raise ValueError(f"n_xi must be an integer >= 6 (FD4 stencil and the 4th-order "
-                             f"quadrature), got {n_xi}")
-        if int(n_eta) != n_eta or n_eta < 5:
-            raise ValueError(f"n_eta must be an integer >= 5 (pressure on n_eta - 2 interior "
-                             f"points), got {n_eta}")
-        if not (math.isfinite(eps) and 0.0 <= eps < 1.0):
-            raise ValueError(f"eps must satisfy 0 <= eps < 1 (h0 = 1 - eps cos(z/2) must stay "
-                             f"positive), got {eps}")
-        self.grid = gr.Grid(int(n_xi), int(n_eta), length=2 * math.pi)
-        self.eps = float(eps)
-
-    def h0(self):
-        """``(h0, h0', h0'')`` at the xi points."""
-        xi, e = self.grid.xi, self.eps
-        return (1 - e * np.cos(xi / 2), 0.5 * e * np.sin(xi / 2), 0.25 * e * np.cos(xi / 2))
-
-    def reference(self):
-        """``(R, Z)`` of shape (n_xi, n_eta)."""
-        XI, ETA = self.grid.mesh()
-        return self.h0()[0][:, None] * ETA, XI
 
 
 def _unit_isotropic_stress(energy: AbstractEnergy) -> float:
@@ -130,19 +63,11 @@ def _split(u, ne):
     return u[:, :ne], u[:, ne:2 * ne], u[:, 2 * ne:]
 
 
-def graph_curvature(h, h_z, h_zz):
-    """Twice the mean curvature of the surface ``r = h(z)`` (eq. kappa)."""
-    return 1 / (h * (1 + h_z**2) ** 0.5) - h_zz / (1 + h_z**2) ** 1.5
-
-
 def _local_gradient(r, rx, re, zx, ze, eta, h0, h0p):
-    """``(r_R, r_Z, z_R, z_Z, F_tt)`` from xi/eta derivatives on the reference mapping
-    ``R = h0(xi) eta, Z = xi``; ``F_tt = r/R``, with its limit ``r_R`` on the axis."""
-    s = eta * h0p / h0
-    rR, rZ, zR, zZ = re / h0, rx - s * re, ze / h0, zx - s * ze
-    axis = eta <= 0.0
-    ftt = jnp.where(axis, rR, r / jnp.where(axis, 1.0, h0 * eta))
-    return rR, rZ, zR, zZ, ftt
+    """``(r_R, r_Z, z_R, z_Z, F_tt)``: F on the reference graph mapping ``R = h0(xi) eta,
+    Z = xi``; ``F_tt = r/R``, with its limit ``r_R`` on the axis."""
+    F = graph_gradient(r, rx, re, zx, ze, h0, h0p, eta)
+    return F[0, 0], F[0, 1], F[1, 0], F[1, 1], F[2, 2]
 
 
 def _deformation(rR, rZ, zR, zZ, ftt):
@@ -248,14 +173,9 @@ def make_residual(thread: Thread):
         s_rz = (Ps[:, 0] * zR + Ps[:, 1] * zZ) / Js
         s_zr = (Ps[:, 2] * rR + Ps[:, 3] * rZ) / Js
         s_zz = (Ps[:, 2] * zR + Ps[:, 3] * zZ) / Js
-        tr, tz = r_x[:, S], z_x[:, S]
-        ell = jnp.sqrt(tr**2 + tz**2)
-        nr, nz = tz / ell, -tr / ell
-        kappa = tz / (r[:, S] * ell) + (tr * z_xx[:, S] - tz * r_xx[:, S]) / ell**3
-        t_r = s_rr * nr + s_rz * nz
-        t_z = s_zr * nr + s_zz * nz
-        normal = t_r * nr + t_z * nz + kappa
-        tangential = (t_r * tr + t_z * tz) / ell
+        nvec, tvec, kappa = surface_frame(r[:, S], r_x[:, S], r_xx[:, S], z_x[:, S],
+                                          z_xx[:, S])
+        normal, tangential = traction_balance(s_rr, s_rz, s_zr, s_zz, nvec, tvec, kappa)
 
         Rr = jnp.concatenate([r[:, :1], scale * E_r, normal[:, None]], axis=1)
         Rz = jnp.concatenate([z_e[:, :1], scale * E_z, scale * tangential[:, None]], axis=1)

@@ -34,8 +34,17 @@ import numpy as np
 
 from . import _bdf
 from . import _grid as gr
+from ._axisym import (
+    Thread,
+    components,
+    graph_curvature,
+    graph_gradient,
+    interior_matrices,
+    surface_frame,
+    tensor,
+    traction_balance,
+)
 from ._config import ensure_x64
-from ._equilibrium import Thread, graph_curvature, interior_matrices
 from ._kinematics import slip_velocity_gradient
 from ._material import AbstractMaterial, Newtonian
 from ._validate import _concrete, check
@@ -46,51 +55,80 @@ class Scene(eqx.Module, strict=True):
 
     What the scene carries is decided here, from concrete parameter values: no polymer fields
     when the material has no elastic energy (``Newtonian``), no relaxation terms when
-    ``lam = inf``, no solvent stress when ``Oh = 0``."""
+    ``lam = inf``, no solvent stress when ``Oh = 0``.
+
+    ``polymer_field`` chooses how an elastic (``lam = inf``) polymer is carried. With
+    ``"labels"`` the scene advects the reference position ``X = (R, Z)`` of every fluid
+    particle (``DX/Dt = 0``) and builds ``A`` from ``F^{-1} = grad X`` (``A = F F^T`` for
+    ``a = 1``, eq. B; ``A = F^{-T} F^{-1}`` for ``a = -1``): two fields instead of four, and
+    every conformation is that of a deformation, so the discrete rest state cannot carry the
+    incompatible surface modes of ``A`` that grow at the thread/drop junction (see
+    ``benchmarks/rest_state.py``). ``"conformation"`` advects ``A`` itself (the paper's
+    method I, and the only choice for finite ``lam`` or ``|a| < 1``); ``"auto"`` picks
+    labels wherever they apply."""
 
     grid: gr.Grid
     eps: float = eqx.field(static=True)
     polymer: bool = eqx.field(static=True)
     relax: bool = eqx.field(static=True)
     solvent: bool = eqx.field(static=True)
+    labels: bool = eqx.field(static=True)
+    upper: bool = eqx.field(static=True)
 
     def __init__(self, material: AbstractMaterial, *, n_xi: int = 301, n_eta: int = 11,
-                 eps: float = 0.05):
+                 eps: float = 0.05, polymer_field: str = "auto"):
         if not isinstance(material, AbstractMaterial):
             raise TypeError(f"material must be an AbstractMaterial, got {type(material)}")
+        if polymer_field not in ("auto", "labels", "conformation"):
+            raise ValueError("polymer_field must be 'auto', 'labels' or 'conformation', got "
+                             f"{polymer_field!r}")
         thread = Thread(n_xi, n_eta, eps=eps)  # the same grid and validation as the solid
         self.grid = thread.grid
         self.eps = thread.eps
         self.polymer = not isinstance(material, Newtonian)
         # traced values (under jax.grad) cannot drop terms: keep them
         lam, oh = _concrete(material.lam), _concrete(material.eta_s)
+        a = _concrete(material.a)
         self.relax = self.polymer and not (lam is not None and math.isinf(lam))
         self.solvent = oh is None or oh > 0.0
+        can = self.polymer and not self.relax and a is not None and abs(a) == 1.0
+        if polymer_field == "labels" and not can:
+            raise ValueError("polymer_field='labels' needs a polymer with lam = inf and "
+                             "a = +1 or -1 (concrete values): only then is A a function of "
+                             "the deformation")
+        self.labels = can if polymer_field == "auto" else polymer_field == "labels"
+        self.upper = a is None or a > 0
+
+    @property
+    def n_polymer(self) -> int:
+        """Polymer fields per node: 2 labels (R, Z), 4 components of A, or none."""
+        return 2 if self.labels else 4 if self.polymer else 0
 
     @property
     def block(self) -> int:
         ne = self.grid.n_eta
-        return 3 * ne - 1 + (4 * ne if self.polymer else 0)
+        return 3 * ne - 1 + self.n_polymer * ne
 
     def split(self, u):
-        """``(u_r, u_z, p, h, A)`` with ``A`` (n_xi, n_eta, 4) or None."""
+        """``(u_r, u_z, p, h, P)`` with the polymer field ``P`` (n_xi, n_eta, k): ``A``
+        (rr, rz, zz, tt) or the labels (R, Z); None for a Newtonian scene."""
         ne = self.grid.n_eta
         ur, uz, p = u[:, :ne], u[:, ne:2 * ne], u[:, 2 * ne:3 * ne - 2]
         h = u[:, 3 * ne - 2]
-        A = None
+        P = None
         if self.polymer:
-            A = u[:, 3 * ne - 1:].reshape(u.shape[0], 4, ne).transpose(0, 2, 1)
-        return ur, uz, p, h, A
+            P = u[:, 3 * ne - 1:].reshape(u.shape[0], self.n_polymer, ne).transpose(0, 2, 1)
+        return ur, uz, p, h, P
 
-    def join(self, ur, uz, p, h, A=None):
+    def join(self, ur, uz, p, h, P=None):
         parts = [ur, uz, p, h[:, None]]
         if self.polymer:
-            parts.append(A.transpose(0, 2, 1).reshape(A.shape[0], -1))
+            parts.append(P.transpose(0, 2, 1).reshape(P.shape[0], -1))
         return jnp.concatenate(parts, axis=1)
 
     def initial_state(self, eps=None):
-        """Rest, ``A = I``, ``h = h0`` (eq. h0) and ``p = kappa(h0)``; ``eps`` (default the
-        scene's) may be traced."""
+        """Rest, ``A = I`` (labels ``R = r``, ``Z = z``), ``h = h0`` (eq. h0) and
+        ``p = kappa(h0)``; ``eps`` (default the scene's) may be traced."""
         grid = self.grid
         nx, ne = grid.n_xi, grid.n_eta
         eps = self.eps if eps is None else eps
@@ -98,37 +136,48 @@ class Scene(eqx.Module, strict=True):
         z = jnp.zeros((nx, ne))
         kappa = graph_curvature(h, gr.d_xi(h, grid), gr.d2_xi(h, grid))
         p = jnp.broadcast_to(kappa[:, None], (nx, ne - 2))
-        A = None
-        if self.polymer:
-            A = jnp.broadcast_to(jnp.asarray([1.0, 0.0, 1.0, 1.0]), (nx, ne, 4))
-        return self.join(z, z, p, h, A)
+        P = None
+        if self.labels:
+            XI, ETA = (jnp.asarray(a) for a in grid.mesh())
+            P = jnp.stack([h[:, None] * ETA, XI], -1)
+        elif self.polymer:
+            P = jnp.broadcast_to(jnp.asarray([1.0, 0.0, 1.0, 1.0]), (nx, ne, 4))
+        return self.join(z, z, p, h, P)
+
+    def conformation(self, u):
+        """``A`` (rr, rz, zz, tt) at every node, shape (n_xi, n_eta, 4); None if Newtonian."""
+        ur, uz, p, h, P = self.split(jnp.asarray(u))
+        if not self.labels:
+            return P
+        grid = self.grid
+        hx = gr.d_xi(h, grid, parity="even")
+        R, Z = P[..., 0], P[..., 1]
+        bc = lambda a: jnp.broadcast_to(a, R.shape)
+        eta = bc(jnp.asarray(grid.eta)[None, :])
+        q = (R, gr.d_xi(R, grid, parity="even"), gr.d_eta(R, grid),
+             gr.d_xi(Z, grid, parity="odd"), gr.d_eta(Z, grid), bc(h[:, None]),
+             bc(hx[:, None]), eta)
+        fn = lambda *q: components(_label_conformation(*q, upper=self.upper))
+        return jax.vmap(jax.vmap(fn))(*q)
+
+
+def _label_conformation(R, Rx, Re, Zx, Ze, h, hx, eta, *, upper):
+    """``A`` (3x3, (r, z, theta)) from the labels: ``F^{-1} = grad X`` with
+    ``[[R_r, R_z, 0], [Z_r, Z_z, 0], [0, 0, R/r]]`` (``R/r -> R_r`` on the axis) on the mapping
+    ``r = h eta``, ``z = xi``; ``A = F F^T`` (a = 1) or ``F^{-T} F^{-1}`` (a = -1)."""
+    Gi = graph_gradient(R, Rx, Re, Zx, Ze, h, hx, eta)
+    if not upper:
+        return Gi.T @ Gi
+    (Rr, Rz), (Zr, Zz) = Gi[0, :2], Gi[1, :2]
+    det = Rr * Zz - Rz * Zr
+    o = jnp.zeros_like(R)
+    F = jnp.stack([jnp.stack([Zz / det, -Rz / det, o]), jnp.stack([-Zr / det, Rr / det, o]),
+                   jnp.stack([o, o, 1 / Gi[2, 2]])])
+    return F @ F.T
 
 
 _PAR_A = ("even", "odd", "even", "even")
 TRACES = [0]
-
-
-def _tensor(v):
-    """(rr, rz, zz, tt) -> 3x3 in (r, z, theta) order."""
-    rr, rz, zz, tt = v[..., 0], v[..., 1], v[..., 2], v[..., 3]
-    o = jnp.zeros_like(rr)
-    return jnp.stack([jnp.stack([rr, rz, o], -1), jnp.stack([rz, zz, o], -1),
-                      jnp.stack([o, o, tt], -1)], -2)
-
-
-def _components(T):
-    return jnp.stack([T[..., 0, 0], T[..., 0, 1], T[..., 1, 1], T[..., 2, 2]], -1)
-
-
-def _gradient(ur, urx, ure, uzx, uze, h, hx, eta, axis):
-    """The velocity gradient L_ij = d v_i/d x_j in (r, z, theta) at one node."""
-    s = eta * hx / h
-    urr, urz = ure / h, urx - s * ure
-    uzr, uzz = uze / h, uzx - s * uze
-    hoop = jnp.where(axis, urr, ur / jnp.where(axis, 1.0, h * eta))
-    o = jnp.zeros_like(ur)
-    return jnp.stack([jnp.stack([urr, urz, o]), jnp.stack([uzr, uzz, o]),
-                      jnp.stack([o, o, hoop])])
 
 
 def make_residual(scene: Scene):
@@ -142,24 +191,28 @@ def make_residual(scene: Scene):
     end = np.zeros(nx, bool)
     end[[0, -1]] = True
     I = slice(1, ne - 1)
-    polymer, solvent = scene.polymer, scene.solvent
+    polymer, solvent, labels = scene.polymer, scene.solvent, scene.labels
 
     def stress(q, k, material):
         """Total stress (rr, rz, zz, tt) at a node from local values
-        ``q = (u_r, u_r_xi, u_r_eta, u_z_xi, u_z_eta, p, h, h_xi, A_rr, A_rz, A_zz, A_tt)``."""
+        ``q = (u_r, u_r_xi, u_r_eta, u_z_xi, u_z_eta, p, h, h_xi, *polymer)`` with
+        ``polymer = (A_rr, A_rz, A_zz, A_tt)`` or the labels ``(R, R_xi, R_eta, Z_xi, Z_eta)``."""
         ur, urx, ure, uzx, uze, p, h, hx = (q[i] for i in range(8))
         etak = k[0]
         T = -p * jnp.eye(3)
         if solvent:
-            L = _gradient(ur, urx, ure, uzx, uze, h, hx, etak, etak <= 0)
+            L = graph_gradient(ur, urx, ure, uzx, uze, h, hx, etak)
             T = T + material.eta_s * (L + L.T)
-        if polymer:
-            T = T + material.stress(_tensor(q[8:12]))
-        return _components(T)
+        if labels:
+            T = T + material.stress(_label_conformation(*q[8:13], h, hx, etak,
+                                                        upper=scene.upper))
+        elif polymer:
+            T = T + material.stress(tensor(q[8:12]))
+        return components(T)
 
     def residual(u_dot, u, g, t, material):
         TRACES[0] += 1  # runs only while JAX traces: counts compilations, not calls
-        ur, uz, p, h, A = scene.split(u)
+        ur, uz, p, h, A = scene.split(u)  # A: the conformation tensor or the labels
         urt, uzt, _, ht, At = scene.split(u_dot)
         hb = h[:, None]
         hx = gr.d_xi(h, grid, parity="even")
@@ -167,7 +220,10 @@ def make_residual(scene: Scene):
         hxb, htb = hx[:, None], ht[:, None]
         s = eta[None, :] * hxb / hb
         d = {}
-        for name, f, par in (("ur", ur, "even"), ("uz", uz, "odd")):
+        fields = [("ur", ur, "even"), ("uz", uz, "odd")]
+        if labels:
+            fields += [("R", A[..., 0], "even"), ("Z", A[..., 1], "odd")]
+        for name, f, par in fields:
             d[name] = f
             d[name + "_x"] = gr.d_xi(f, grid, parity=par)
             d[name + "_e"] = gr.d_eta(f, grid)
@@ -184,7 +240,11 @@ def make_residual(scene: Scene):
                   bc(d["uz_xe"]), p_x, bc(hxb), bc(hxx[:, None])]
         cols_e = [bc(d["ur_e"]), bc(d["ur_xe"]), bc(d["ur_ee"]), bc(d["uz_xe"]),
                   bc(d["uz_ee"]), p_e, jnp.zeros_like(p), jnp.zeros_like(p)]
-        if polymer:
+        if labels:
+            cols += [bc(d[k]) for k in ("R", "R_x", "R_e", "Z_x", "Z_e")]
+            cols_x += [bc(d[k]) for k in ("R_x", "R_xx", "R_xe", "Z_xx", "Z_xe")]
+            cols_e += [bc(d[k]) for k in ("R_e", "R_xe", "R_ee", "Z_xe", "Z_ee")]
+        elif polymer:
             A_x = jnp.stack([gr.d_xi(A[..., c], grid, parity=_PAR_A[c]) for c in range(4)], -1)
             A_e = gr.d_eta(A, grid)
             cols += [A[:, I, c] for c in range(4)]
@@ -219,17 +279,16 @@ def make_residual(scene: Scene):
         # ---- surface: stress balance with kappa (eq. kappa) and the kinematic condition
         S = ne - 1
         p_s = p @ Ep[S]
+        if labels:
+            poly_s = [d[k][:, S] for k in ("R", "R_x", "R_e", "Z_x", "Z_e")]
+        else:
+            poly_s = [A[:, S, c] for c in range(4)] if polymer else []
         qs = jnp.stack([d["ur"][:, S], d["ur_x"][:, S], d["ur_e"][:, S], d["uz_x"][:, S],
-                        d["uz_e"][:, S], p_s, h, hx] + ([A[:, S, c] for c in range(4)]
-                                                         if polymer else []), -1)
+                        d["uz_e"][:, S], p_s, h, hx] + poly_s, -1)
         Ts = jax.vmap(st)(qs, jnp.ones((nx, 1)))
-        ell = jnp.sqrt(1 + hx**2)
-        nr, nz = 1 / ell, -hx / ell
-        kappa = graph_curvature(h, hx, hxx)
-        t_r = Ts[:, 0] * nr + Ts[:, 1] * nz
-        t_z = Ts[:, 1] * nr + Ts[:, 2] * nz
-        normal = t_r * nr + t_z * nz + kappa
-        tangential = t_r * (-nz) + t_z * nr
+        nvec, tvec, kappa = surface_frame(h, hx, hxx, 1.0, 0.0)
+        normal, tangential = traction_balance(Ts[:, 0], Ts[:, 1], Ts[:, 1], Ts[:, 2], nvec,
+                                              tvec, kappa)
         kinematic = ht + uz[:, S] * hx - ur[:, S]
 
         R_ur = jnp.concatenate([ur[:, :1], mom_r, normal[:, None]], axis=1)
@@ -237,15 +296,23 @@ def make_residual(scene: Scene):
         R_uz = jnp.where(end[:, None], uz, R_uz)
         parts = [R_ur, R_uz, cont, kinematic[:, None]]
 
+        # ---- labels at every node: DX/Dt = 0 (on the surface the advection is tangential)
+        if labels:
+            def advect(f):
+                f_e = d[f + "_e"]
+                return (d[f + "_t"] - (eta[None, :] * htb / hb) * f_e + ur * f_e / hb
+                        + uz * (d[f + "_x"] - s * f_e))
+
+            d["R_t"], d["Z_t"] = At[..., 0], At[..., 1]
+            parts.append(jnp.concatenate([advect("R"), advect("Z")], axis=1))
         # ---- conformation tensor at every node (axis limit for u_r/r)
-        if polymer:
-            axis = (eta <= 0)[None, :]
-            L = jax.vmap(jax.vmap(_gradient))(
+        elif polymer:
+            L = jax.vmap(jax.vmap(graph_gradient))(
                 d["ur"], d["ur_x"], d["ur_e"], d["uz_x"], d["uz_e"],
                 jnp.broadcast_to(hb, (nx, ne)), jnp.broadcast_to(hxb, (nx, ne)),
-                jnp.broadcast_to(eta[None, :], (nx, ne)), jnp.broadcast_to(axis, (nx, ne)))
+                jnp.broadcast_to(eta[None, :], (nx, ne)))
             La = jax.vmap(jax.vmap(lambda L: slip_velocity_gradient(L, material.a)))(L)
-            At3 = _tensor(A)
+            At3 = tensor(A)
             rate = La @ At3 + At3 @ jnp.swapaxes(La, -1, -2)
             if scene.relax:
                 rate = rate + material.relaxation_rate(At3)
@@ -253,11 +320,27 @@ def make_residual(scene: Scene):
             A_z = A_x - s[..., None] * A_e
             adv = (At - (eta[None, :] * htb / hb)[..., None] * A_e + ur[..., None] * A_r
                    + uz[..., None] * A_z)
-            R_A = adv - _components(rate)
+            R_A = adv - components(rate)
             parts.append(R_A.transpose(0, 2, 1).reshape(nx, -1))
         return jnp.concatenate(parts, axis=1), jnp.zeros((0,), u.dtype)
 
     return residual
+
+
+def linearise(scene: Scene, u, material):
+    """``(K, M)``, the block-banded Jacobians ``dR/du`` and ``dR/du_dot`` of the scene's
+    residual at the state ``u`` with ``u_dot = 0``: the semi-discrete system linearised about
+    a rest state is ``M du/dt + K du = 0``, and its modes ``exp(s t) v`` solve
+    ``(K + s M) v = 0``."""
+    from . import _banded as bd
+
+    res = _compiled(scene)[0]
+    u = jnp.asarray(u)
+    g = jnp.zeros((0,), u.dtype)
+    zero = jnp.zeros_like(u)
+    K = bd.assemble(lambda v, g, a: res(zero, v, g, 0.0, a), u, g, material)
+    M = bd.assemble(lambda v, g, a: res(v, u, g, 0.0, a), zero, g, material)
+    return K, M
 
 
 # --------------------------------------------------------------------------- diagnostics
@@ -278,10 +361,10 @@ def diagnostics(scene: Scene, u, material) -> dict:
     ur_x, uz_x = gr.d_xi(ur, grid, parity="even"), gr.d_xi(uz, grid, parity="odd")
     ur_e, uz_e = gr.d_eta(ur, grid), gr.d_eta(uz, grid)
     nx, ne = ur.shape
-    axis = jnp.broadcast_to(eta <= 0, (nx, ne))
-    L = jax.vmap(jax.vmap(_gradient))(ur, ur_x, ur_e, uz_x, uz_e, jnp.broadcast_to(hb, (nx, ne)),
-                                      jnp.broadcast_to(hx[:, None], (nx, ne)),
-                                      jnp.broadcast_to(eta, (nx, ne)), axis)
+    L = jax.vmap(jax.vmap(graph_gradient))(ur, ur_x, ur_e, uz_x, uz_e,
+                                           jnp.broadcast_to(hb, (nx, ne)),
+                                           jnp.broadcast_to(hx[:, None], (nx, ne)),
+                                           jnp.broadcast_to(eta, (nx, ne)))
     D = 0.5 * (L + jnp.swapaxes(L, -1, -2))
     out = {
         "h_min": jnp.min(h), "h_neck": h[0], "h_bulge": h[-1],
@@ -293,7 +376,7 @@ def diagnostics(scene: Scene, u, material) -> dict:
         "max_speed": jnp.max(jnp.sqrt(ur**2 + uz**2)),
     }
     if scene.polymer:
-        At = _tensor(A)
+        At = tensor(scene.conformation(u))
         out["elastic"] = dV(material.energy(At))
         if scene.relax:
             out["polymer_dissipation"] = dV(material.dissipation(At))
@@ -327,7 +410,8 @@ _COMPILED: dict = {}
 def _compiled(scene: Scene):
     """The residual and the jitted diagnostics of a scene, built once per scene so that
     runs with other parameter values reuse the compiled code."""
-    key = (scene.grid, scene.polymer, scene.relax, scene.solvent)  # eps: initial state only
+    # eps enters the initial state only
+    key = (scene.grid, scene.polymer, scene.relax, scene.solvent, scene.labels, scene.upper)
     if key not in _COMPILED:
         _COMPILED[key] = (make_residual(scene),
                           eqx.filter_jit(lambda u, m: diagnostics(scene, u, m)))
@@ -340,7 +424,7 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
              rtol: float | None = None, atol: float = 1e-6, h_break: float = 0.02,
              steady_speed: float = 1e-6, snapshot_every: int = 50, newton: dict | None = None,
              reuse_factors: bool = True, checkpoint=None, checkpoint_every: float = 120.0,
-             resume=None, progress=None) -> Collapse:
+             resume=None, progress=None, polymer_field: str = "auto") -> Collapse:
     """Run the thread scene from rest (eq. h0) with ``material`` (``eta_s`` is Oh).
 
     BDF2 with step ``dt`` (halved on Newton failure down to ``dt_min``, grown back after).
@@ -361,14 +445,15 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
     seconds of wall time and at the end; ``resume`` (such a file) continues a run where its
     checkpoint left it: for fixed steps the same steps, with the same result to the Newton
     tolerance (the resumed run refactors at its first step; with ``rtol`` the step restarts
-    at ``dt``).
+    at ``dt``). ``polymer_field`` chooses labels or the conformation tensor for an elastic
+    polymer (see :class:`Scene`; default: labels wherever they apply).
     """
     ensure_x64()
     for name, v in (("dt", dt), ("t_end", t_end), ("h_break", h_break), ("atol", atol),
                     ("rtol", rtol), ("dt_max", dt_max)):
         if v is not None:
             check(name, v, lower=0.0, lower_open=True)
-    scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=eps)
+    scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=eps, polymer_field=polymer_field)
     res, diag = _compiled(scene)
     hist = {k: [] for k in HISTORY}
     previous, t0 = None, 0.0
@@ -504,10 +589,10 @@ def run_fixed(material: AbstractMaterial, *, eps, n_xi: int, n_eta: int, dt: flo
 
 def polymer_stress(scene: Scene, u, material) -> np.ndarray:
     """``sigma_p`` (rr, rz, zz, tt) at every node of a state, shape (n_xi, n_eta, 4)."""
-    A = scene.split(jnp.asarray(u))[4]
+    A = scene.conformation(u)
     if A is None:
         return np.zeros((scene.grid.n_xi, scene.grid.n_eta, 4))
-    return np.asarray(_components(material.stress(_tensor(A))))
+    return np.asarray(components(material.stress(tensor(A))))
 
 
 def figures(run: Collapse, material, out) -> list:

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import jaxvisco as jv
+from jaxvisco import _axisym as ax
 from jaxvisco import _banded as bd
 from jaxvisco import _equilibrium as eq
 from jaxvisco import _grid as gr
@@ -35,7 +36,7 @@ def test_fejer_rule_exact_on_polynomials(n):
     # an interpolatory rule on n - 2 points is exact to degree n - 3, and a symmetric one
     # with an odd number of points to one degree more
     x = gr.chebyshev_points(n)[1:-1]
-    w = eq.fejer2_weights(n)
+    w = ax.fejer2_weights(n)
     for k in range(n - 2 + (n % 2)):
         assert abs(w @ x**k - 1 / (k + 1)) < 1e-14
 
@@ -44,7 +45,7 @@ def test_fejer_rule_exact_on_polynomials(n):
 def test_interior_pressure_matrices_exact_on_polynomials(n):
     eta = gr.chebyshev_points(n)
     x = eta[1:-1]
-    D, E = eq.interior_matrices(n)
+    D, E = ax.interior_matrices(n)
     for k in range(n - 2):  # degree <= n - 3 is exact on n - 2 points
         np.testing.assert_allclose(D @ x**k, k * x ** max(k - 1, 0) * (k > 0), atol=1e-11)
         np.testing.assert_allclose(E @ x**k, eta**k, atol=1e-12)
@@ -65,10 +66,11 @@ def test_bad_input_is_rejected_before_compiling():
         jv.elastic_equilibrium(0.1, energy=lambda B: jnp.trace(B))
 
 
+@pytest.mark.slow
 def test_residual_is_block_banded():
     """The structured Jacobian equals dense jacfwd (rows reach at most 2 columns away, all
     the mapping, parity and surface terms included) at a deformed, non-equilibrium state."""
-    thread = eq.Thread(13, 7, eps=0.2)
+    thread = ax.Thread(13, 7, eps=0.2)
     fn = eq.make_residual(thread)
     energy = jv.MooneyRivlin(0.4, 0.1)
     args = eq._Args(G=jnp.asarray(0.3), energy=energy,
@@ -86,6 +88,7 @@ def test_residual_is_block_banded():
 # --------------------------------------------------------------------------- physics
 
 
+@pytest.mark.slow
 def test_stiff_limit_is_the_reference_shape_to_order_one_over_G():
     res = jv.elastic_equilibrium([100.0, 50.0], n_xi=NX, n_eta=NE)
     d = [np.max(np.abs(res.at(G).r - res.at(G).R)) for G in (100.0, 50.0)]
@@ -134,10 +137,11 @@ def _flow(r, z, delta, steps=8):
     return r, z
 
 
+@pytest.mark.slow
 def test_equilibrium_is_a_constrained_minimum_of_the_discrete_energy(soft):
     """Along a volume-preserving deformation of the equilibrium the total energy (elastic +
     surface) is stationary and convex; at the reference shape it is not stationary."""
-    thread = eq.Thread(NX, NE)
+    thread = ax.Thread(NX, NE)
     energy = jv.NeoHookean(1.0)
     st = soft.at(0.1)
     E = jax.jit(lambda r, z: eq.total_energy(thread, energy, 0.1, r, z))
@@ -157,7 +161,7 @@ def test_equilibrium_is_a_constrained_minimum_of_the_discrete_energy(soft):
     assert ratio < 2e-3
     assert abs(ref_slope) > 0.1 * abs(area_slope)
     assert curv > 0
-    fine = eq.Thread(2 * NX - 1, NE)
+    fine = ax.Thread(2 * NX - 1, NE)
     st_f = jv.elastic_equilibrium(0.1, n_xi=2 * NX - 1, n_eta=NE).at(0.1)
     E_f = jax.jit(lambda r, z: eq.total_energy(fine, energy, 0.1, r, z))
     A_f = jax.jit(lambda r, z: gr.surface_area(gr.metric(r, z, fine.grid), fine.grid))
@@ -167,6 +171,7 @@ def test_equilibrium_is_a_constrained_minimum_of_the_discrete_energy(soft):
     assert ratio_f < ratio / 2**3  # at least third order (FD4 is fourth)
 
 
+@pytest.mark.slow
 def test_other_energies_share_the_path():
     """Mooney-Rivlin with C2 = 0 is neo-Hookean; Gent tends to neo-Hookean as L grows, and
     strain stiffening (small L) resists thinning."""

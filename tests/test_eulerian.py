@@ -17,8 +17,19 @@ def test_scene_carries_only_what_it_needs():
     ne = 9
     assert eu.Scene(jv.Newtonian(0.79), n_xi=21, n_eta=ne).block == 3 * ne - 1
     ob = eu.Scene(jv.OldroydB(0.1, float("inf"), 0.79), n_xi=21, n_eta=ne)
-    assert ob.block == 7 * ne - 1 and ob.polymer and not ob.relax and ob.solvent
-    assert eu.Scene(jv.OldroydB(0.1, 5.0, 0.79), n_xi=21, n_eta=ne).relax
+    # lam = inf, a = 1: the labels (R, Z) instead of the four components of A
+    assert ob.block == 5 * ne - 1 and ob.polymer and ob.labels and not ob.relax and ob.solvent
+    oa = eu.Scene(jv.OldroydA(0.1, float("inf"), 0.79), n_xi=21, n_eta=ne)
+    assert oa.labels and not oa.upper
+    ca = eu.Scene(jv.OldroydB(0.1, float("inf"), 0.79), n_xi=21, n_eta=ne,
+                  polymer_field="conformation")
+    assert ca.block == 7 * ne - 1 and not ca.labels
+    js = eu.Scene(jv.JohnsonSegalman(0.1, float("inf"), 0.9, 0.79), n_xi=21, n_eta=ne)
+    assert js.block == 7 * ne - 1 and not js.labels  # |a| < 1: A is no function of F
+    fin = eu.Scene(jv.OldroydB(0.1, 5.0, 0.79), n_xi=21, n_eta=ne)
+    assert fin.relax and not fin.labels
+    with pytest.raises(ValueError, match="labels"):
+        eu.Scene(jv.OldroydB(0.1, 5.0, 0.79), n_xi=21, n_eta=ne, polymer_field="labels")
     assert not eu.Scene(jv.OldroydB(0.1, 5.0, 0.0), n_xi=21, n_eta=ne).solvent
 
 
@@ -56,6 +67,7 @@ def elastic_run():
                             steady_speed=1e-7)
 
 
+@pytest.mark.slow
 def test_oldroyd_b_elastic_limit_settles_on_the_elastic_equilibrium(elastic_run):
     """Fig. 5: lam = inf Oldroyd-B settles on the neo-Hookean equilibrium of the same
     reference shape (two independent methods: Eulerian dynamics, Lagrangian statics)."""
@@ -71,6 +83,7 @@ def test_oldroyd_b_elastic_limit_settles_on_the_elastic_equilibrium(elastic_run)
     assert np.max(np.abs(np.asarray(h) - h_eq)) < 1e-3
 
 
+@pytest.mark.slow
 def test_energy_budget_closes(elastic_run):
     """d/dt (kinetic + elastic + surface) = -(viscous + polymer dissipation) (eq.
     NS_energy_elas plus surface energy): the time-integrated budget closes to the scheme's
@@ -86,6 +99,7 @@ def test_energy_budget_closes(elastic_run):
     assert np.max(np.abs(E - E[0] + spent)) < 3e-2 * drop
 
 
+@pytest.mark.slow
 def test_energy_budget_residual_falls_as_dt_squared():
     mat = jv.OldroydB(0.2, float("inf"), 0.79)
     res = []
@@ -99,6 +113,7 @@ def test_energy_budget_residual_falls_as_dt_squared():
     assert 3.0 < ratio < 5.0, res
 
 
+@pytest.mark.slow
 def test_second_run_with_other_parameters_reuses_the_compiled_step():
     kw = dict(n_xi=21, n_eta=7, dt=0.2, t_end=0.6)
     eu.collapse(jv.OldroydB(0.05, float("inf"), 0.5), eps=0.05, **kw)
@@ -135,6 +150,7 @@ def test_cli_collapse_writes_outputs_and_resumes(tmp_path, capsys):
     np.testing.assert_allclose(hist2[:, 1], hist_full[:, 1], rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_gradients_through_a_run_match_finite_differences():
     """d h_min(t1)/dG and d h_min(t1)/dOh through a run to t1 = 10 (checkpointed scan,
     implicit-function derivatives at every Newton solve) against central differences."""
@@ -157,6 +173,7 @@ def test_gradients_through_a_run_match_finite_differences():
         assert abs(float(grad) / float(fd) - 1) < 1e-5, (grad, fd)
 
 
+@pytest.mark.slow
 def test_adaptive_steps_converge_with_the_tolerance():
     """With ``rtol`` the step follows the Milne local error estimate: the step varies, and the
     error against a fixed fine-step run falls with the tolerance like tol^(2/3), the
@@ -176,6 +193,7 @@ def test_adaptive_steps_converge_with_the_tolerance():
     assert 2.5 < errs[0] / errs[1] < 10, errs
 
 
+@pytest.mark.slow
 def test_failed_run_keeps_its_history_and_describes_the_last_state():
     # Newton allowed one iteration at an unreachable tolerance: every step is rejected
     newton = {"max_steps": 1, "rtol": 1e-15, "atol": 1e-300, "ftol": 1e-300}
@@ -233,3 +251,75 @@ def test_finite_lam_thread_thins_at_the_elasto_capillary_rate():
     assert sel.sum() > 100
     rate = -np.polyfit(t[sel], np.log(h[sel]), 1)[0]
     assert rate * 3 * lam == pytest.approx(1.0, abs=0.05)
+
+
+def _rest_spectrum(field):
+    """Eigenvalues of the Fig. 3 scene's rest state (7 x 51, after the collapse, velocity set
+    to zero), all of them (dense QZ on 34 x 51 or 48 x 51 unknowns)."""
+    import scipy.linalg as sl
+
+    from jaxvisco import _banded as bd
+
+    mat = jv.OldroydB(0.0119, float("inf"), 0.79)
+    run = eu.collapse(mat, eps=0.05, n_xi=51, n_eta=7, dt=0.5, t_end=60.0,
+                      steady_speed=1e-30, polymer_field=field)
+    assert run.status == "completed", run.message
+    u = np.asarray(run.u).copy()
+    u[:, :14] = 0.0
+    K, M = (np.asarray(bd.to_dense(J)) for J in eu.linearise(run.scene, u, mat))
+    s = sl.eig(K, -M, right=False)
+    return s[np.isfinite(s)]
+
+
+@pytest.mark.slow
+def test_rest_state_is_stable_with_labels_and_not_with_the_conformation():
+    """Method I at rest (issue 11): advecting A, the linearised semi-discrete rest state has
+    growing modes (measured max Re s = 0.37 at dt 0.1 and 0.14 at dt 0.5, surface modes of
+    A at the thread/drop junction, z = 3.3); advecting the labels, every mode decays or is
+    neutral (measured max Re s = 1e-10, round-off of the QZ on a cluster of neutral modes)."""
+    s_A = _rest_spectrum("conformation")
+    s_X = _rest_spectrum("labels")
+    assert s_A.real.max() > 0.05
+    # a growth rate below 1e-6 would amplify by less than 0.1% over t = 1000
+    assert s_X.real.max() < 1e-6
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model", [jv.OldroydB, jv.OldroydA])
+def test_labels_and_conformation_agree_during_the_collapse(model):
+    """lam = inf with a = +-1: advecting the labels and advecting A discretise one problem
+    (A = F F^T or F^-T F^-1). During the collapse (21 x 7, t = 10) they agree to better than
+    the time-step error either carries (the change from dt = 0.5 to 0.25)."""
+    mat = model(0.2, float("inf"), 0.79)
+
+    def h(field, dt):
+        run = eu.collapse(mat, eps=0.05, n_xi=21, n_eta=7, dt=dt, t_end=10.0,
+                          polymer_field=field)
+        assert run.status == "completed", run.message
+        return np.asarray(run.scene.split(run.u)[3])
+
+    hX, hA, hA2 = h("labels", 0.25), h("conformation", 0.25), h("conformation", 0.5)
+    assert np.max(np.abs(hX - hA)) < np.max(np.abs(hA2 - hA))
+
+
+@pytest.mark.slow
+def test_fig3_thread_reaches_rest_and_stays_there_to_t_1000(tmp_path):
+    """Issue 11: the Fig. 3 scene (11 x 201, dt = 0.1, labels; about 5 minutes) reaches status
+    steady (largest speed below 1e-6) and, resumed from its checkpoint with the steady stop
+    off, stays at rest to t = 1000 (measured: steady at t = 558, largest speed 5.7e-7 at
+    t = 1000, h_min moving by 1e-6 between t = 500 and 1000)."""
+    mat = jv.OldroydB(0.0119, float("inf"), 0.79)
+    ck = tmp_path / "checkpoint.npz"
+    kw = dict(eps=0.05, n_xi=201, n_eta=11, dt=0.1, snapshot_every=10**9)
+    run = eu.collapse(mat, t_end=1000.0, checkpoint=ck, **kw)
+    assert run.status == "steady", run.message
+    t_steady = run.history["t"][-1]
+    assert t_steady < 800
+    more = eu.collapse(mat, t_end=1000.0, steady_speed=1e-30, resume=ck, **kw)
+    assert more.status == "completed", more.message
+    H = more.history
+    after = H["t"] >= t_steady
+    assert np.max(H["max_speed"][after]) < 1e-6
+    h = H["h_min"][after]
+    # at rest h_min is fixed; 1e-5 is ten times the measured drift
+    assert np.max(h) - np.min(h) < 1e-5
