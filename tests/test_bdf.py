@@ -68,6 +68,7 @@ def _run(dt, t_end=0.8):
     return run
 
 
+@pytest.mark.slow
 def test_second_order_on_moving_mapped_domain():
     # Against the same spatial discretisation at dt/8 of the finest step, so only the time
     # error is measured. The asymptotic range: at dt = 0.1 the error ratio is still 2.85
@@ -104,6 +105,7 @@ def cubic_decay(u_dot, u, gl, t, k):
     return u_dot + k * u**3 + 0.0 * g.d2_xi(u, g.Grid(5, 3)), gl
 
 
+@pytest.mark.slow
 def test_rejection_recovers_from_newton_failure():
     u0 = jnp.full((5, 3), 3.0)
     k = 50.0
@@ -123,6 +125,7 @@ def test_failure_below_dt_min_keeps_history():
     assert run.t[0] == 0.0 and len(run.t) == len(run.u) >= 1
 
 
+@pytest.mark.slow
 def test_event_stops_the_run_and_keeps_history():
     u0 = jnp.full((5, 3), 1.0)
     run = _bdf.integrate(cubic_decay, u0, jnp.zeros(0), 1.0, t0=0.0, t_end=10.0, dt0=0.05,
@@ -133,6 +136,7 @@ def test_event_stops_the_run_and_keeps_history():
     assert np.all(np.diff(run.t) > 0)
 
 
+@pytest.mark.slow
 def test_adaptive_steps_follow_the_tolerance():
     """Local error control: the global error falls with rtol (it accumulates ~20 local
     errors here) and the steps scale like rtol^(-1/3) (local error O(dt^3))."""
@@ -150,6 +154,7 @@ def test_adaptive_steps_follow_the_tolerance():
     assert 100 ** (1 / 3) / 1.5 < steps[1] / steps[0] < 100 ** (1 / 3) * 1.5
 
 
+@pytest.mark.slow
 def test_gradient_through_a_checkpointed_run():
     u0 = jnp.full((5, 3), 1.0)
 

@@ -15,6 +15,7 @@ def _write_csv(path, header, rows):
     path.write_text("\n".join(lines) + "\n")
 
 
+@pytest.mark.slow
 def test_fit_startup_shear_csv(tmp_path, capsys):
     truth = jv.Giesekus(2.0, 1.5, 0.3, eta_s=0.1)
     ts = np.linspace(0.1, 8.0, 40)
@@ -60,6 +61,7 @@ def test_fit_bad_input_is_reported(tmp_path, capsys, content, args, match):
     assert match in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_rheometry_tour(tmp_path, capsys):
     """The README's first command: the tour prints its table and writes figure and JSON."""
     assert main(["rheometry", "--out", str(tmp_path)]) == 0

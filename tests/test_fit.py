@@ -26,6 +26,7 @@ def _giesekus_data(noise, seed=0):
             jv.Experiment("steady-shear", rates, {"sigma_xy": ss})]
 
 
+@pytest.mark.slow
 def test_recovers_giesekus_parameters_within_uncertainty():
     """1% multiplicative noise on two protocols; the fit must land within 3 standard errors
     (a 99.7% interval per parameter) and the errors must be informative (< 5%)."""
@@ -38,6 +39,7 @@ def test_recovers_giesekus_parameters_within_uncertainty():
     assert res.n_data == 83
 
 
+@pytest.mark.slow
 def test_noise_free_data_is_fitted_exactly_by_lbfgs():
     """SAOS of Oldroyd-B (no ODE): L-BFGS through optax recovers G and lam to 1e-6."""
     m = jv.OldroydB(3.0, 0.4, eta_s=0.05)
@@ -50,6 +52,7 @@ def test_noise_free_data_is_fitted_exactly_by_lbfgs():
     assert float(res.values["lam"]) == pytest.approx(0.4, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_loss_gradient_matches_central_differences():
     exps = _giesekus_data(0.01)
     names = ["G", "lam", "alpha"]
@@ -123,6 +126,7 @@ def test_second_fit_reuses_compiled_code(monkeypatch):
     assert first > 0 and len(calls) == first
 
 
+@pytest.mark.slow
 def test_caber_fit_recovers_oldroyd_b():
     m = jv.OldroydB(0.3, 2.0, eta_s=0.2)
     ts = np.linspace(0.5, 20, 30)

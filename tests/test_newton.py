@@ -35,6 +35,7 @@ def test_full_newton_converges_quadratically():
     assert np.all(np.log(e[1:]) / np.log(e[:-1]) > 1.7)
 
 
+@pytest.mark.slow
 def test_chord_converges_linearly_with_fewer_factorizations():
     full = solve(1.5)
     chord = solve(1.5, chord=True, contraction=0.5)
@@ -53,6 +54,7 @@ def no_root(u, gl, args):
     return u**2 + 1.0 + 0.0 * g.d2_xi(u, GRID), gl - 1.0
 
 
+@pytest.mark.slow
 def test_failure_is_a_result_code_and_throw_raises():
     u0 = jnp.full((21, 7), 0.5)
     bad = nt.newton_solve(no_root, u0, jnp.zeros(1), None, max_steps=12)
@@ -63,6 +65,7 @@ def test_failure_is_a_result_code_and_throw_raises():
             nt.newton_solve(no_root, u0, jnp.zeros(1), None, max_steps=12, throw=True).u)
 
 
+@pytest.mark.slow
 def test_implicit_derivatives_match_central_differences():
     def objective(lam):
         sol = solve(lam)
@@ -74,6 +77,7 @@ def test_implicit_derivatives_match_central_differences():
     assert float(jax.jacfwd(objective)(lam0)) == pytest.approx(fd, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_chord_derivatives_are_exact_too():
     def objective(lam):
         return jnp.sum(solve(lam, chord=True, contraction=0.5).u ** 3)

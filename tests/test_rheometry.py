@@ -54,6 +54,7 @@ def test_oldroyd_b_saos():
     np.testing.assert_allclose(r.g_loss, G * wl / (1 + wl**2) + ETA_S * w, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_oldroyd_b_extension_startup_and_steady():
     ts = np.linspace(0, 4, 21)
     for rate in (0.3, 1.0):  # Wi = 0.24 (bounded) and 0.8 (unbounded)
@@ -82,6 +83,7 @@ def test_oldroyd_b_step_strain():
     np.testing.assert_allclose(r.modulus, G * np.exp(-ts / LAM), rtol=TRANSIENT_RTOL)
 
 
+@pytest.mark.slow
 def test_oldroyd_b_caber_decays_at_one_over_three_lambda():
     """Elasto-capillary thinning R ~ exp(-t / (3 lam)). The solvent correction to the rate
     decays like R, so fitting ln R over t in [60, 80] (R ~ 1e-5) gives 1/(3 lam) to 1e-4."""
@@ -94,6 +96,7 @@ def test_oldroyd_b_caber_decays_at_one_over_three_lambda():
     assert -slope * 3 * lam == pytest.approx(1.0, rel=1e-4)
 
 
+@pytest.mark.slow
 def test_newtonian_caber_breaks_up_linearly():
     eta = 0.5
     ts = np.linspace(0, 4, 9)
@@ -215,6 +218,7 @@ def test_saos_matches_time_domain_oscillation():
     assert gl == pytest.approx(float(lin.g_loss[0]), rel=1e-5)
 
 
+@pytest.mark.slow
 def test_gradients_match_finite_differences():
     rates = jnp.array([0.5, 5.0])
 
