@@ -42,22 +42,12 @@ def fig3():
 
 def to_sparse(J: bd.BandedJacobian) -> sp.csc_matrix:
     """The block-banded Jacobian (no border) as a scipy sparse matrix."""
-    n, _, b, _ = J.bands.shape
-    B = np.asarray(J.bands)
-    rows, cols, vals = [], [], []
-    for d in range(bd.WIDTH):
-        for j in range(n):
-            c = j + d - bd.HALF
-            if 0 <= c < n:
-                r, k = np.nonzero(B[j, d])
-                rows.append(j * b + r)
-                cols.append(c * b + k)
-                vals.append(B[j, d][r, k])
-    return sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                         shape=(n * b, n * b))
+    rows, cols, vals = bd.coo(J)
+    n = J.bands.shape[0] * J.bands.shape[2]
+    return sp.csc_matrix((vals, (rows, cols)), shape=(n, n))
 
 
-def leading_eigenvalues(K, M, *, shifts=(0.5, 0.1, 0.02), k=12, dense_below=5000):
+def leading_eigenvalues(K, M, *, shifts=(0.5, 0.1, 0.02), k=12, dense_below=3000):
     """Eigenvalues ``s`` of ``(K + s M) v = 0``, largest real part first, with the eigenvector
     of the first. Small systems: all of them (dense QZ). Larger ones: the ``k`` nearest each
     real shift by shift-invert Arnoldi (``(K + sigma M)^{-1} M v = v / (sigma - s)``), keeping
@@ -159,18 +149,20 @@ def main():
     p.add_argument("--out", default="benchmarks/results/rest_state.json")
     a = p.parse_args()
     out = {"machine": platform.platform(), "scene": FIG3, "t_rest": a.t_rest}
+    # written after every case, so that an interrupted run keeps what it measured
     if "eigen" in a.parts:
         out["eigen"] = []
         for g in a.grids:
             ne, nx = (int(x) for x in g.split("x"))
             for field in ("conformation", "labels"):
                 out["eigen"].append(eigen_case(nx, ne, field, a.t_rest))
+                write_json(out, a.out)
     if "long" in a.parts:
         out["long"] = []
         for g in a.long_grids:
             ne, nx = (int(x) for x in g.split("x"))
             out["long"].append(long_case(nx, ne))
-    write_json(out, a.out)
+            write_json(out, a.out)
 
 
 if __name__ == "__main__":

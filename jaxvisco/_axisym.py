@@ -97,6 +97,11 @@ class Thread(eqx.Module, strict=True):
         xi, e = self.grid.xi, self.eps
         return (1 - e * np.cos(xi / 2), 0.5 * e * np.sin(xi / 2), 0.25 * e * np.cos(xi / 2))
 
+    def h0_half(self):
+        """``(h0, h0')`` at the half nodes ``xi_{i+1/2}`` (where the pressure lives)."""
+        xi, e = self.grid.xi_half, self.eps
+        return 1 - e * np.cos(xi / 2), 0.5 * e * np.sin(xi / 2)
+
     def reference(self):
         """``(R, Z)`` of shape (n_xi, n_eta)."""
         XI, ETA = self.grid.mesh()

@@ -121,6 +121,24 @@ def to_dense(J: BandedJacobian) -> Array:
     return jnp.concatenate([top, bottom], axis=0)
 
 
+def coo(J: BandedJacobian) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(rows, cols, values)`` of the nonzero entries of a non-periodic Jacobian without
+    border, unknowns ordered ``u.ravel()``: for a sparse matrix of a large grid (eigenvalue
+    and conditioning studies), where :func:`to_dense` would not fit."""
+    if J.periodic or J.shape[2]:
+        raise ValueError("coo handles non-periodic Jacobians without global unknowns")
+    n, _, b, _ = J.bands.shape
+    B = np.asarray(J.bands)
+    rows, cols, vals = [], [], []
+    for d in range(WIDTH):
+        for j in range(max(0, HALF - d), min(n, n + HALF - d)):
+            r, k = np.nonzero(B[j, d])
+            rows.append(j * b + r)
+            cols.append((j + d - HALF) * b + k)
+            vals.append(B[j, d][r, k])
+    return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+
+
 def matvec(J: BandedJacobian, x: Array, y: Array) -> tuple[Array, Array]:
     """``J @ (x, y)`` with ``x`` (n, b), ``y`` (m,)."""
     n = x.shape[0]

@@ -7,23 +7,29 @@ Contract:
   ``xi in [0, 2 pi]`` (mirror planes at both ends: z = 0 the neck, z = 2 pi the bulge) and
   ``eta in [0, 1]`` (Chebyshev points; eta = 0 the axis, eta = 1 the surface).
 - Unknowns: the current positions ``r = f(xi, eta)``, ``z = g(xi, eta)`` at every node, and
-  the pressure ``p`` on the interior eta nodes only (a polynomial of degree n_eta - 3 in eta,
-  the P_N - P_{N-2} pairing: with pressure on all Gauss-Lobatto nodes the mode
-  ``1 - (-1)^N T_N`` has zero derivative at every interior node and zero surface value, so it
-  would be invisible to every equation).
+  the pressure ``p`` on the interior eta nodes only (the P_N - P_{N-2} pairing of
+  :mod:`jaxvisco._axisym`) and on the xi half nodes ``xi_{i+1/2}`` (stored in column i; the
+  last column holds a dummy with the equation dummy = 0). Nodal pressure for the momentum
+  rows comes from 4th-order staggered interpolation and differences
+  (:func:`jaxvisco._grid.from_half`, :func:`jaxvisco._grid.d_from_half`): a pressure
+  sawtooth along xi then has a gradient, where on collocated nodes the centred FD4 stencil
+  cannot see it (its symbol vanishes at the grid wavenumber).
 - Energy ``W = G w(B)`` with ``B = F F^T`` (eq. true) and ``w`` the given energy (unit
   modulus), so the first Piola-Kirchhoff stress ``P = dW/dF - (p + G c) cof F`` comes from
   ``jax.grad``; ``c`` removes w's isotropic reference stress so that for neo-Hookean
   ``sigma = G (B - I) - p I`` is eq. neohookstress.
-- Rows: at interior eta nodes incompressibility ``det F = 1`` (eq. incompr) and the two
-  components of ``Div P = 0`` in reference cylindrical coordinates (eq. NS with v = 0,
-  pulled back), with the second derivatives of r, z entering through the chain rule
-  (``jax.jvp`` of the pointwise P) so that every row reaches only 2 columns either side;
-  on the axis ``r = 0`` and ``dz/deta = 0`` (regularity); on the surface the normal and
-  tangential components of ``n . sigma = -kappa n`` (eq. stress_bc, eq. kappa) with
-  ``sigma = P F^T / J``. At the mirror ends z-rows are ``z = Z``.
-- Volume: ``r |J_cur| = R |J_ref|`` holds at every interior node, so the volume by Gregory
-  (xi) x Fejer's second rule (interior eta nodes) is conserved to round-off.
+- Rows: incompressibility ``det F = 1`` (eq. incompr) at the half nodes and interior eta
+  nodes, with r, z and their derivatives brought there by 4th-order staggered interpolation
+  and differences; at the interior nodes the two components of ``Div P = 0`` in reference
+  cylindrical coordinates (eq. NS with v = 0, pulled back), with the second derivatives of
+  r, z entering through the chain rule (``jax.jvp`` of the pointwise P) so that every row
+  reaches only 2 columns either side; on the axis ``r = 0`` and ``dz/deta = 0``
+  (regularity); on the surface the normal and tangential components of
+  ``n . sigma = -kappa n`` (eq. stress_bc, eq. kappa) with ``sigma = P F^T / J``. At the
+  mirror ends z-rows are ``z = Z``.
+- Volume: ``r |J_cur| = R |J_ref|`` holds at every half node, so the volume by the midpoint
+  rule on the half nodes (xi) x Fejer's second rule (interior eta nodes) is conserved to
+  round-off.
 """
 
 import math
@@ -68,6 +74,17 @@ def _local_gradient(r, rx, re, zx, ze, eta, h0, h0p):
     Z = xi``; ``F_tt = r/R``, with its limit ``r_R`` on the axis."""
     F = graph_gradient(r, rx, re, zx, ze, h0, h0p, eta)
     return F[0, 0], F[0, 1], F[1, 0], F[1, 1], F[2, 2]
+
+
+def _det(rR, rZ, zR, zZ, ftt):
+    return ftt * (rR * zZ - rZ * zR)
+
+
+def _nodal_pressure(q, grid):
+    """The pressure and its xi-derivative on the xi nodes (interior eta) from the stored
+    pressure ``q`` (n_xi, n_eta - 2): half-node values ``q[i] = p(xi_{i+1/2})`` for
+    i < n_xi - 1, and a dummy last row (equation: dummy = 0)."""
+    return gr.from_half(q[:-1], grid), gr.d_from_half(q[:-1], grid)
 
 
 def _deformation(rR, rZ, zR, zZ, ftt):
@@ -119,11 +136,15 @@ def make_residual(thread: Thread):
     Z = jnp.asarray(thread.reference()[1])
     nx = grid.n_xi
     end = jnp.zeros(nx, bool).at[0].set(True).at[-1].set(True)
+    h0h, h0ph = (jnp.broadcast_to(jnp.asarray(a)[:, None], (nx - 1, ne - 2))
+                 for a in thread.h0_half())
+    etaH = jnp.broadcast_to(eta[None, 1:-1], (nx - 1, ne - 2))
 
     def fn(u, g, args):
         G, energy, c = args.G, args.energy, args.c
         scale = 1.0 / (1.0 + G)
-        r, z, p = _split(u, ne)
+        r, z, p_half = _split(u, ne)
+        p, p_x = _nodal_pressure(p_half, grid)
         r_x = gr.d_xi(r, grid, parity="even")
         z_x = gr.d_xi(z, grid, parity="odd")
         r_e, z_e = gr.d_eta(r, grid), gr.d_eta(z, grid)
@@ -132,7 +153,6 @@ def make_residual(thread: Thread):
         r_xe = gr.d_xi(r_e, grid, parity="even")
         z_xe = gr.d_xi(z_e, grid, parity="odd")
         r_ee, z_ee = gr.d2_eta(r, grid), gr.d2_eta(z, grid)
-        p_x = gr.d_xi(p, grid, parity="even")
         p_e = p @ Dp.T
         pw = _pointwise(energy, G, c)
 
@@ -158,7 +178,13 @@ def make_residual(thread: Thread):
         RI = hI * etaI
         E_r = dR[..., 0] + dZ[..., 1] + (P[..., 0] - P[..., 4]) / RI
         E_z = dR[..., 2] + dZ[..., 3] + P[..., 2] / RI
-        incomp = P[..., 5] - 1.0
+        # det F = 1 at the half nodes, where the pressure lives (4th-order staggered
+        # interpolation and differences of r, z); the last column's pressure is a dummy
+        half = lambda f, par: gr.to_half(f, grid, parity=par)[:, I]
+        dhalf = lambda f, par: gr.d_to_half(f, grid, parity=par)[:, I]
+        Fh = _local_gradient(half(r, "even"), dhalf(r, "even"), half(r_e, "even"),
+                             dhalf(z, "odd"), half(z_e, "odd"), etaH, h0h, h0ph)
+        incomp = jnp.concatenate([_det(*Fh) - 1.0, p_half[-1:]], axis=0)
 
         # surface: n . sigma = -kappa n, sigma = P F^T / J
         S = ne - 1
@@ -234,9 +260,9 @@ def _fields(thread: Thread, energy, G, c, u):
     ne = grid.n_eta
     h0, h0p, _ = (jnp.asarray(a)[:, None] for a in thread.h0())
     eta = jnp.asarray(grid.eta)[None, :]
-    r, z, pin = _split(u, ne)
+    r, z, q = _split(u, ne)
     _, Ep = interior_matrices(ne)
-    p = pin @ jnp.asarray(Ep).T
+    p = _nodal_pressure(q, grid)[0] @ jnp.asarray(Ep).T
     r_x, z_x = gr.d_xi(r, grid, parity="even"), gr.d_xi(z, grid, parity="odd")
     r_e, z_e = gr.d_eta(r, grid), gr.d_eta(z, grid)
     rR, rZ, zR, zZ, ftt = _local_gradient(r, r_x, r_e, z_x, z_e, eta, h0, h0p)
@@ -255,7 +281,11 @@ def _fields(thread: Thread, energy, G, c, u):
     elastic = jnp.einsum("i,j,ij->", wx, wc, W * 2 * jnp.pi * R * h0)
     m = gr.metric(r, z, grid)
     wf = jnp.asarray(fejer2_weights(ne))
-    vol = jnp.einsum("i,j,ij->", wx, wf, (2 * jnp.pi * r * jnp.abs(m.jacobian))[:, 1:-1])
+    # midpoint rule on the half nodes, where det F = 1 holds: exact for the conserved volume
+    half = lambda f, par: gr.to_half(f, grid, parity=par)
+    dhalf = lambda f, par: gr.d_to_half(f, grid, parity=par)
+    J_h = dhalf(r, "even") * half(z_e, "odd") - half(r_e, "even") * dhalf(z, "odd")
+    vol = grid.h * jnp.einsum("j,ij->", wf, (2 * jnp.pi * half(r, "even") * jnp.abs(J_h))[:, 1:-1])
     vol_s = jnp.sum(wx * jnp.pi * r[:, -1] ** 2 * z_x[:, -1])
     area = gr.surface_area(m, grid)
     return dict(r=r, z=z, p=p, sigma=sigma, sigma_elastic=sig_el, elastic=elastic, area=area,
@@ -272,9 +302,10 @@ def total_energy(thread: Thread, energy: AbstractEnergy, G, r, z) -> Array:
 
 
 def reference_volume(thread: Thread) -> float:
-    """``pi int h0^2 dxi`` by the same Gregory rule (the exact volume to O(h^4))."""
-    h0 = thread.h0()[0]
-    return float(np.sum(gr.xi_weights(thread.grid) * np.pi * h0**2))
+    """``pi int h0^2 dxi`` by the midpoint rule on the half nodes, the quadrature of the
+    conserved volume (spectrally accurate: h0 is even about both mirror planes)."""
+    h0 = thread.h0_half()[0]
+    return float(thread.grid.h * np.sum(np.pi * h0**2))
 
 
 # --------------------------------------------------------------------------- solving
@@ -284,8 +315,11 @@ def _initial_guess(thread: Thread, energy, c):
     R, Z = thread.reference()
     ne = thread.grid.n_eta
     # at the reference state sigma = -p I, so the surface condition gives p = kappa(h0)
-    h0, h0p, h0pp = thread.h0()
-    p = np.broadcast_to(graph_curvature(h0, h0p, h0pp)[:, None], (R.shape[0], ne - 2))
+    xi, e = thread.grid.xi_half, thread.eps
+    kappa = np.asarray(graph_curvature(1 - e * np.cos(xi / 2), 0.5 * e * np.sin(xi / 2),
+                                       0.25 * e * np.cos(xi / 2)))
+    p = np.zeros((R.shape[0], ne - 2))
+    p[:-1] = kappa[:, None]  # the half nodes; the last row is the dummy
     return jnp.asarray(np.concatenate([R, Z, p], axis=1))
 
 

@@ -106,6 +106,11 @@ class Grid(eqx.Module, strict=True):
         return self.h * np.arange(self.n_xi)
 
     @property
+    def xi_half(self) -> np.ndarray:
+        """The n_xi - 1 half nodes ``xi_{i+1/2}`` (mirror ends)."""
+        return self.h * (np.arange(self.n_xi - 1) + 0.5)
+
+    @property
     def eta(self) -> np.ndarray:
         return chebyshev_points(self.n_eta)
 
@@ -161,6 +166,58 @@ def d_xi_eta(u: Array, grid: Grid, *, parity: str = "even") -> Array:
     """Mixed derivative ``d^2 u / (dxi deta)``: FD4 in xi of the Chebyshev eta-derivative
     (the eta derivative keeps the xi parity)."""
     return d_xi(d_eta(u, grid), grid, parity=parity)
+
+
+# --------------------------------------------------------------------------- xi: staggered
+
+
+def _require_mirrors(grid: Grid) -> None:
+    if grid.periodic:
+        raise ValueError("the staggered xi operators are defined for mirror ends only")
+
+
+def to_half(u: Array, grid: Grid, *, parity: str = "even") -> Array:
+    """4th-order interpolation from the xi nodes to the n_xi - 1 half nodes
+    ``xi_{i+1/2}``: ``(-u_{i-1} + 9 u_i + 9 u_{i+1} - u_{i+2}) / 16`` (ghosts by parity)."""
+    _require_mirrors(grid)
+    p = _pad(u, parity, False)
+    n = grid.n_xi
+    return (-p[1:n] + 9 * p[2:n + 1] + 9 * p[3:n + 2] - p[4:n + 3]) / 16
+
+
+def d_to_half(u: Array, grid: Grid, *, parity: str = "even") -> Array:
+    """4th-order staggered first derivative at the half nodes:
+    ``(u_{i-1} - 27 u_i + 27 u_{i+1} - u_{i+2}) / (24 h)``."""
+    _require_mirrors(grid)
+    p = _pad(u, parity, False)
+    n = grid.n_xi
+    return (p[1:n] - 27 * p[2:n + 1] + 27 * p[3:n + 2] - p[4:n + 3]) / (24 * grid.h)
+
+
+def _pad_half(q: Array) -> Array:
+    """Two ghost half-node values at each end for a field even about the mirror planes
+    (which lie midway between the ghost and the first half node)."""
+    return jnp.concatenate([q[1::-1], q, q[-1:-3:-1]], axis=0)
+
+
+def from_half(q: Array, grid: Grid) -> Array:
+    """4th-order interpolation of an even half-node field ``q`` (n_xi - 1 values) to the
+    xi nodes: ``(-q_{i-3/2} + 9 q_{i-1/2} + 9 q_{i+1/2} - q_{i+3/2}) / 16``."""
+    _require_mirrors(grid)
+    Q = _pad_half(q)
+    n = grid.n_xi
+    return (-Q[0:n] + 9 * Q[1:n + 1] + 9 * Q[2:n + 2] - Q[3:n + 3]) / 16
+
+
+def d_from_half(q: Array, grid: Grid) -> Array:
+    """4th-order staggered first derivative of an even half-node field at the xi nodes:
+    ``(q_{i-3/2} - 27 q_{i-1/2} + 27 q_{i+1/2} - q_{i+3/2}) / (24 h)``. Unlike the centred
+    stencil on the nodes, its symbol does not vanish at the grid wavenumber: a sawtooth
+    on the half nodes has a nonzero gradient on the nodes."""
+    _require_mirrors(grid)
+    Q = _pad_half(q)
+    n = grid.n_xi
+    return (Q[0:n] - 27 * Q[1:n + 1] + 27 * Q[2:n + 2] - Q[3:n + 3]) / (24 * grid.h)
 
 
 # --------------------------------------------------------------------------- mapping

@@ -110,3 +110,15 @@ def test_colouring_separates_columns():
                     if c[i] == c[j]:
                         assert dist >= 5
             assert ncol <= 9
+
+
+def test_coo_triplets_rebuild_the_dense_matrix():
+    rng = np.random.default_rng(3)
+    n, b = 9, 3
+    bands = jnp.asarray(rng.standard_normal((n, bd.WIDTH, b, b)))
+    J = bd.BandedJacobian(bands=bands, ug=jnp.zeros((n, b, 0)), gu=jnp.zeros((0, n, b)),
+                          gg=jnp.zeros((0, 0)), periodic=False)
+    rows, cols, vals = bd.coo(J)
+    A = np.zeros((n * b, n * b))
+    np.add.at(A, (rows, cols), vals)
+    np.testing.assert_array_equal(A, np.asarray(bd.to_dense(J)))

@@ -226,3 +226,30 @@ def test_cli_rejects_bad_input(tmp_path, capsys):
     assert cli(["equilibrium", "--G", "-1", "--out", str(tmp_path)]) == 2
     assert "G" in capsys.readouterr().err
     assert cli(["equilibrium", "--model", "hooke", "--out", str(tmp_path)]) == 2
+
+
+@pytest.mark.slow
+def test_pressure_on_half_nodes_keeps_the_reference_jacobian_well_conditioned():
+    """Issue 11: with pressure and det F = 1 on the xi nodes, the smallest singular value of
+    the Jacobian at G = 100 was 3.5e-6 on 11 x 301 and fell like h^2 (a pressure sawtooth
+    that the centred FD4 gradient cannot see). With both on the half nodes it is measured
+    2.6e-4 on 11 x 301; 1e-4 is the bound (about 30 times the collocated value)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spl
+
+    res = jv.elastic_equilibrium(100.0, n_xi=301, n_eta=11)
+    assert res.status == "completed", res.message
+    thread = ax.Thread(301, 11)
+    energy = jv.NeoHookean(1.0)
+    args = eq._Args(G=jnp.asarray(100.0), energy=energy,
+                    c=jnp.asarray(eq._unit_isotropic_stress(energy)))
+    rows, cols, vals = bd.coo(bd.assemble(eq.make_residual(thread),
+                                          jnp.asarray(res.path[0].u), jnp.zeros((0,)), args))
+    n = 301 * (3 * 11 - 2)
+    lu = spl.splu(sp.csc_matrix((vals, (rows, cols)), shape=(n, n)))
+    x = np.random.default_rng(0).standard_normal(n)
+    for _ in range(60):  # inverse iteration on J^T J
+        y = lu.solve(lu.solve(x, trans="T"))
+        lam = np.linalg.norm(y)
+        x = y / lam
+    assert 1 / np.sqrt(lam) > 1e-4

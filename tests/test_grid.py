@@ -158,3 +158,48 @@ def test_grid_rejects_bad_length():
         g.Grid(11, 5, length=-1.0)
     with pytest.raises(ValueError, match="length"):
         g.Grid(11, 5, length=float("inf"))
+
+
+# --------------------------------------------------------------------------- staggered xi
+
+
+def _staggered_errors(ns):
+    """Errors of the four staggered operators on fields with the thread's parities:
+    u = cos(xi/2) + 0.3 cos(xi) (even about both mirrors), w = xi + 0.2 sin(xi) (odd about
+    its end values), q = exp(cos(xi)) on the half nodes (even)."""
+    out = []
+    for n in ns:
+        grid = g.Grid(n, 3)
+        x, xh = grid.xi, grid.xi_half
+        col = lambda f: jnp.asarray(np.repeat(f[:, None], 3, axis=1))
+        u, w = col(np.cos(x / 2) + 0.3 * np.cos(x)), col(x + 0.2 * np.sin(x))
+        q = col(np.exp(np.cos(xh)))
+        errs = [
+            g.to_half(u, grid)[:, 0] - (np.cos(xh / 2) + 0.3 * np.cos(xh)),
+            g.d_to_half(u, grid)[:, 0] - (-0.5 * np.sin(xh / 2) - 0.3 * np.sin(xh)),
+            g.to_half(w, grid, parity="odd")[:, 0] - (xh + 0.2 * np.sin(xh)),
+            g.d_to_half(w, grid, parity="odd")[:, 0] - (1 + 0.2 * np.cos(xh)),
+            g.from_half(q, grid)[:, 0] - np.exp(np.cos(x)),
+            g.d_from_half(q, grid)[:, 0] + np.sin(x) * np.exp(np.cos(x)),
+        ]
+        out.append([float(np.max(np.abs(np.asarray(e)))) for e in errs])
+    return [2 * np.pi / (n - 1) for n in ns], np.asarray(out)
+
+
+def test_staggered_operators_converge_at_order_4():
+    hs, E = _staggered_errors([21, 41, 81, 161])
+    for k in range(E.shape[1]):
+        assert fitted_order(hs, E[:, k]) == pytest.approx(4.0, abs=0.3), k
+
+
+def test_staggered_gradient_sees_the_sawtooth():
+    """The reason for the half nodes: the centred FD4 derivative of a node sawtooth is zero
+    (its symbol vanishes at the grid wavenumber), the staggered derivative of a half-node
+    sawtooth is not (56/(24 h) in the interior), and interpolation to the nodes removes it."""
+    grid = g.Grid(41, 3)
+    saw = jnp.asarray(np.repeat(((-1.0) ** np.arange(41))[:, None], 3, axis=1))
+    assert float(jnp.max(jnp.abs(g.d_xi(saw, grid)[3:-3]))) < 1e-12
+    saw_h = jnp.asarray(np.repeat(((-1.0) ** np.arange(40))[:, None], 3, axis=1))
+    d = np.asarray(g.d_from_half(saw_h, grid))[3:-3, 0]
+    np.testing.assert_allclose(np.abs(d), 56 / (24 * grid.h), rtol=1e-12)
+    assert float(jnp.max(jnp.abs(g.from_half(saw_h, grid)[3:-3]))) < 1e-12
