@@ -9,12 +9,18 @@
 - convergence: h_min at G = 0.1 and 0.0119 under xi refinement (101, 201, 301, 601, 1001, 2001 at
   n_eta = 11) and eta refinement (7, 9, 11, 15 at n_xi = 601), errors against the finest
   grid and the observed orders (least-squares slope of log error against log h);
-- soft: h_min against the elasto-capillary length l_e = G^(1/3) R0 (eq. le) as G -> 0.
+- soft: h_min against the elasto-capillary length l_e = G^(1/3) R0 (eq. le) as G -> 0;
+- conditioning: the smallest singular value of the Jacobian at G = 100 (the converged
+  state, or the reference state where Newton fails there) for n_eta 7, 9, 11 and n_xi 301
+  to 2001, by inverse iteration on J^T J with a sparse LU, and where the null vector sits.
+
+Parts merge into the existing JSON, so that one part can be rerun alone.
 
 Results are printed and saved as JSON; compare two runs as ratios on the same machine.
 """
 
 import argparse
+import json
 import platform
 import statistics
 import time
@@ -23,6 +29,9 @@ import numpy as np
 from _common import peak_gib, write_json
 
 import jaxvisco as jv
+from jaxvisco import _axisym as ax
+from jaxvisco import _banded as bd
+from jaxvisco import _equilibrium as eq
 
 
 def run(Gs, n_xi, n_eta):
@@ -44,6 +53,36 @@ def run(Gs, n_xi, n_eta):
                             default=None),
         "peak_rss_gib": peak_gib(),
     }
+
+
+def sigma_min(n_xi, n_eta, iters=60):
+    """Smallest singular value of the equilibrium Jacobian at G = 100 and the column where
+    its singular vector peaks."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spl
+
+    res = jv.elastic_equilibrium(100.0, n_xi=n_xi, n_eta=n_eta)
+    thread = ax.Thread(n_xi, n_eta)
+    energy = jv.NeoHookean(1.0)
+    c = eq._unit_isotropic_stress(energy)
+    u = res.path[0].u if res.path else eq._initial_guess(thread, energy, c)
+    args = eq._Args(G=np.asarray(100.0), energy=energy, c=np.asarray(c))
+    rows, cols, vals = bd.coo(bd.assemble(eq.make_residual(thread), np.asarray(u),
+                                          np.zeros((0,)), args))
+    n = u.shape[0] * u.shape[1]
+    lu = spl.splu(sp.csc_matrix((vals, (rows, cols)), shape=(n, n)))
+    x = np.random.default_rng(0).standard_normal(n)
+    for _ in range(iters):
+        y = lu.solve(lu.solve(x, trans="T"))
+        lam = np.linalg.norm(y)
+        x = y / lam
+    v = np.abs(x.reshape(u.shape))
+    ne = n_eta
+    return {"grid": f"{n_eta}x{n_xi}", "converged_at_G100": res.status == "completed",
+            "sigma_min": float(1 / np.sqrt(lam)),
+            "null_vector_column": int(np.argmax(v.max(axis=1))),
+            "null_vector_field": ["r", "z", "p"][int(np.argmax(
+                [v[:, :ne].max(), v[:, ne:2 * ne].max(), v[:, 2 * ne:].max()]))]}
 
 
 def order(hs, errs):
@@ -110,7 +149,24 @@ def main():
         print(f"soft 11x601: {rec['status']} ({rec['message']}); h_min / G^(1/3): "
               f"{rec['h_min_over_le']}", flush=True)
 
-    write_json(out, args.out)
+    if "conditioning" in args.parts:
+        out["conditioning"] = []
+        for g in ("7x301", "9x301", "11x301", "7x601", "9x601", "11x601", "11x1001",
+                  "11x1501", "11x2001"):
+            ne, nx = (int(v) for v in g.split("x"))
+            rec = sigma_min(nx, ne)
+            out["conditioning"].append(rec)
+            print(f"conditioning {g:>8}: sigma_min {rec['sigma_min']:.3e} "
+                  f"(converged at G = 100: {rec['converged_at_G100']}), null vector in "
+                  f"{rec['null_vector_field']} at column {rec['null_vector_column']}",
+                  flush=True)
+
+    try:
+        with open(args.out) as f:
+            old = json.load(f)
+    except (OSError, ValueError):
+        old = {}
+    write_json({**old, **out}, args.out)
 
 
 if __name__ == "__main__":

@@ -245,7 +245,8 @@ def _gtag(G: float) -> str:
 
 
 def cmd_equilibrium(args) -> int:
-    from ._equilibrium import elastic_equilibrium, figure
+    from ._equilibrium import elastic_equilibrium
+    from ._plots import equilibrium_figure
 
     Gs = args.G or [0.2, 0.1]
     if args.model == "mooney-rivlin" and not 0 <= args.C2 < 0.5:
@@ -284,7 +285,7 @@ def cmd_equilibrium(args) -> int:
                                 for s in res.steps]}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     if res.states:
-        figure(res, out / "equilibrium.png")
+        equilibrium_figure(res, out / "equilibrium.png")
     print(f"  {res.status}: {res.message}; wrote {out}/summary.json, shape_G*.csv, "
           f"fields_G*.npz{', equilibrium.png' if res.states else ''}")
     return 0 if res.status == "completed" else 3
@@ -315,7 +316,8 @@ def _thread_material(args):
 
 
 def cmd_collapse(args) -> int:
-    from ._eulerian import HISTORY, collapse, figures
+    from ._eulerian import HISTORY, collapse
+    from ._plots import collapse_figures
 
     out = Path(args.out)
     resume = None
@@ -366,7 +368,7 @@ def cmd_collapse(args) -> int:
     np.savetxt(out / "history.csv", np.column_stack([H[k] for k in HISTORY])[finite],
                delimiter=",", header=",".join(HISTORY), comments="")
     np.savez(out / "snapshots.npz", t=run.snapshot_times, u=run.snapshots)
-    paths = figures(run, material, out)
+    paths = collapse_figures(run, material, out)
     summary = {"model": args.model, "G": args.G, "Oh": args.Oh, "lam": str(args.lam),
                "eps": args.eps, "n_xi": args.nxi, "n_eta": args.neta, "dt": args.dt,
                "rtol": args.rtol, "t_end": args.t_end, "status": run.status, "reason": run.message,

@@ -498,33 +498,3 @@ def elastic_equilibrium(G: float | Sequence[float], *, energy: AbstractEnergy | 
     say(msg)
     return Continuation(states=states, path=path, steps=steps, status=status, message=msg,
                         wall_time=time.perf_counter() - t_start, thread=thread)
-
-
-def figure(result: Continuation, path, *, every: int | None = None) -> None:
-    """Fig. 4 of the paper: the deformed mesh (lines of constant eta in red, of constant xi in
-    cyan) for the reference state and each converged requested G, mirrored about the axis."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    thread = result.thread
-    R, Z = thread.reference()
-    panels = [("reference", R, Z)] + [(f"G = {s.G:g}", s.r, s.z) for s in result.states]
-    n_xi = R.shape[0]
-    every = every or max(1, n_xi // 30)
-    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 1.9 * len(panels)), sharex=True,
-                             squeeze=False)
-    for ax, (title, r, z) in zip(axes[:, 0], panels):
-        for sign in (1, -1):
-            for j in range(r.shape[1]):
-                ax.plot(z[:, j], sign * r[:, j], color="tab:red", lw=0.6)
-            for i in range(0, n_xi, every):
-                ax.plot(z[i], sign * r[i], color="c", lw=0.6)
-        ax.set_aspect("equal")
-        ax.set_ylabel("r")
-        ax.set_title(title, fontsize=9)
-    axes[-1, 0].set_xlabel("z")
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
