@@ -15,7 +15,9 @@ from ._equilibrium import EquilibriumState as EquilibriumState
 from ._equilibrium import elastic_equilibrium as elastic_equilibrium
 from ._eulerian import Collapse as Collapse
 from ._eulerian import Scene as Scene
+from ._eulerian import ThreadState as ThreadState
 from ._eulerian import collapse as collapse
+from ._eulerian import collapse_fixed as collapse_fixed
 from ._fit import Experiment as Experiment
 from ._fit import FitResult as FitResult
 from ._fit import fit as fit

@@ -388,10 +388,38 @@ HISTORY = ("t", "h_min", "h_neck", "h_bulge", "volume", "kinetic", "elastic", "s
            "factorizations", "dt")
 
 
+class ThreadState(eqx.Module, strict=True):
+    """One state of a thread scene with named fields, from :meth:`Collapse.state`.
+
+    ``h`` (n_xi,) the surface height at ``z = xi``; ``u_r``, ``u_z`` (n_xi, n_eta) the
+    velocity; ``p`` (n_xi, n_eta - 2) the pressure on the interior eta nodes; ``A``
+    (n_xi, n_eta, 4) the conformation tensor (rr, rz, zz, tt), built from the labels where the
+    scene carries those, None for a Newtonian scene; ``labels`` (n_xi, n_eta, 2) the
+    reference position ``(R, Z)`` or None; ``r``, ``z`` (n_xi, n_eta) the mesh."""
+
+    h: np.ndarray
+    u_r: np.ndarray
+    u_z: np.ndarray
+    p: np.ndarray
+    A: np.ndarray | None
+    labels: np.ndarray | None
+    r: np.ndarray
+    z: np.ndarray
+
+
+def thread_state(scene: Scene, u) -> ThreadState:
+    """The named fields of the unknown vector ``u`` of ``scene``."""
+    ur, uz, p, h, P = (None if a is None else np.asarray(a) for a in scene.split(jnp.asarray(u)))
+    A = scene.conformation(u)
+    XI, ETA = scene.grid.mesh()
+    return ThreadState(h=h, u_r=ur, u_z=uz, p=p, A=None if A is None else np.asarray(A),
+                       labels=P if scene.labels else None, r=h[:, None] * ETA, z=XI)
+
+
 class Collapse(eqx.Module, strict=True):
     """A run: ``history`` (dict of arrays, keys ``HISTORY``), ``snapshots`` (times and states
     ``u``), ``status`` (``steady``, ``breakup``, ``completed`` or ``failed``), ``message``,
-    ``wall_time``, the ``scene`` and the final state ``u``."""
+    ``wall_time``, the ``scene`` and the final state ``u`` (named fields: :meth:`state`)."""
 
     history: dict
     snapshot_times: np.ndarray
@@ -402,6 +430,10 @@ class Collapse(eqx.Module, strict=True):
     scene: Scene
     u: np.ndarray
     rejected: int
+
+    def state(self, k: int | None = None) -> ThreadState:
+        """The final state, or snapshot ``k``, with named fields."""
+        return thread_state(self.scene, self.u if k is None else self.snapshots[k])
 
 
 _COMPILED: dict = {}
@@ -568,7 +600,7 @@ def _diagnosis(scene: Scene, u, material, hist) -> str:
     return ", ".join(parts)
 
 
-def run_fixed(material: AbstractMaterial, *, eps, n_xi: int, n_eta: int, dt: float,
+def collapse_fixed(material: AbstractMaterial, *, eps, n_xi: int, n_eta: int, dt: float,
               n_steps: int, newton: dict | None = None):
     """``n_steps`` BDF2 steps of size ``dt`` from rest, inside ``lax.scan`` with
     ``jax.checkpoint`` per step and implicit-function derivatives at each Newton solve:

@@ -159,7 +159,7 @@ def test_gradients_through_a_run_match_finite_differences():
 
     def h_neck(G, Oh):
         mat = jv.OldroydB(G, float("inf"), Oh)
-        _, h, codes = eu.run_fixed(mat, eps=0.1, n_xi=21, n_eta=7, dt=0.5, n_steps=20)
+        _, h, codes = jv.collapse_fixed(mat, eps=0.1, n_xi=21, n_eta=7, dt=0.5, n_steps=20)
         return h[-1, 0], codes
 
     f = jax.jit(lambda G, Oh: h_neck(G, Oh)[0])
@@ -323,3 +323,19 @@ def test_fig3_thread_reaches_rest_and_stays_there_to_t_1000(tmp_path):
     h = H["h_min"][after]
     # at rest h_min is fixed; 1e-5 is ten times the measured drift
     assert np.max(h) - np.min(h) < 1e-5
+
+
+def test_run_state_has_named_fields():
+    run = eu.collapse(jv.OldroydB(0.2, float("inf"), 0.79), eps=0.05, n_xi=21, n_eta=7,
+                      dt=0.5, t_end=2.0, snapshot_every=2)
+    st = run.state()
+    ur, uz, p, h, X = (np.asarray(a) for a in run.scene.split(run.u))
+    np.testing.assert_array_equal(st.h, h)
+    np.testing.assert_array_equal(st.u_z, uz)
+    np.testing.assert_array_equal(st.labels, X)
+    assert st.A.shape == (21, 7, 4) and st.p.shape == (21, 5)
+    np.testing.assert_allclose(st.r[:, -1], h)
+    # A from the labels is unimodular (incompressible deformation) to the scheme's accuracy
+    A = np.asarray(eu.tensor(st.A))
+    assert np.max(np.abs(np.linalg.det(A) - 1)) < 1e-3
+    assert run.state(0).u_r.shape == (21, 7) and np.all(run.state(0).u_r == 0)
