@@ -8,9 +8,10 @@
   (the paper's method I) and once with the reference-map labels X = (R, Z). At the final
   state, with the velocity set to zero, the semi-discrete system is linearised,
   ``M du/dt + K du = 0`` (M = dR/du_dot, K = dR/du, both block-banded from ``jax.jvp``),
-  and the eigenvalues ``s`` of ``(K + s M) v = 0`` nearest to ``s = 0.5`` are found by
-  shift-invert Arnoldi (scipy's ARPACK on a sparse LU of ``K + 0.5 M``). The largest real
-  part is the growth rate of the semi-discrete rest state; from it, the growth per unit
+  and the eigenvalues ``s`` of ``(K + s M) v = 0`` are found: all of them by dense QZ on
+  small grids, and on every grid the dominant one by power iteration of backward Euler
+  with dt = 1 (a sparse LU of ``M + K``). The largest real part is the growth rate of the
+  semi-discrete rest state; from it, the growth per unit
   time of the BDF2 recursion at dt = 0.5, 0.1 and 0.05 (the largest root ``z`` of
   ``(3/2 - 2/z + 1/(2 z^2)) = s dt``, rate ``ln|z| / dt``).
 - long: the Fig. 3 scene with labels from rest to t = 1000 at dt = 0.1 on each grid, with
@@ -47,34 +48,36 @@ def to_sparse(J: bd.BandedJacobian) -> sp.csc_matrix:
     return sp.csc_matrix((vals, (rows, cols)), shape=(n, n))
 
 
-def leading_eigenvalues(K, M, *, shifts=(0.5, 0.1, 0.02), k=12, dense_below=3000):
-    """Eigenvalues ``s`` of ``(K + s M) v = 0``, largest real part first, with the eigenvector
-    of the first. Small systems: all of them (dense QZ). Larger ones: the ``k`` nearest each
-    real shift by shift-invert Arnoldi (``(K + sigma M)^{-1} M v = v / (sigma - s)``), keeping
-    the converged ones; a growing mode has ``Re s > 0`` and is nearer to some shift than the
-    neutral cluster at ``s = 0`` unless it is strongly oscillatory."""
-    n = K.shape[0]
-    if n <= dense_below:
-        import scipy.linalg as sl
+def leading_eigenvalues(K, M, *, dense_below=3000):
+    """All eigenvalues ``s`` of ``(K + s M) v = 0`` (dense QZ) for small systems, largest
+    real part first, with the eigenvector of the first; None for larger ones."""
+    if K.shape[0] > dense_below:
+        return None, None
+    import scipy.linalg as sl
 
-        w, V = sl.eig(K.toarray(), -M.toarray())
-        ok = np.isfinite(w)
-        s, V = w[ok], V[:, ok]
-    else:
-        vals, vecs = [], []
-        for sigma in shifts:
-            lu = spl.splu((K + sigma * M).tocsc())
-            op = spl.LinearOperator(K.shape, matvec=lambda x: lu.solve(M @ x), dtype=float)
-            try:
-                mu, V = spl.eigs(op, k=k, which="LM", tol=1e-10, maxiter=3000,
-                                 ncv=max(4 * k, 40))
-            except spl.ArpackNoConvergence as e:
-                mu, V = e.eigenvalues, e.eigenvectors
-            vals.append(sigma - 1 / mu)
-            vecs.append(V)
-        s, V = np.concatenate(vals), np.concatenate(vecs, axis=1)
+    w, V = sl.eig(K.toarray(), -M.toarray())
+    ok = np.isfinite(w) & (np.abs(w) < 1e10)  # the algebraic rows' infinite eigenvalues
+    s, V = w[ok], V[:, ok]
     o = np.argsort(-s.real)
     return s[o], V[:, o[0]]
+
+
+def dominant_growth(K, M, *, dt=1.0, steps=400, tail=100, seed=0):
+    """The largest growth rate by power iteration of backward Euler,
+    ``(M + dt K) x_{n+1} = M x_n``: each mode is multiplied by ``1 / (1 - s dt)`` per step,
+    so the norm ratio over the last ``tail`` steps gives the dominant ``s`` (real part for a
+    complex pair, to O(1/tail)); also the mode. Works at any size (one sparse LU)."""
+    lu = spl.splu((M + dt * K).tocsc())
+    x = np.random.default_rng(seed).standard_normal(K.shape[0])
+    x /= np.linalg.norm(x)
+    logs = []
+    for _ in range(steps):
+        x = lu.solve(M @ x)
+        nrm = np.linalg.norm(x)
+        logs.append(np.log(nrm))
+        x /= nrm
+    amp = np.exp(np.mean(logs[-tail:]))
+    return float((1 - 1 / amp) / dt), x
 
 
 def bdf2_rate(s, dt):
@@ -95,21 +98,25 @@ def eigen_case(n_xi, n_eta, field, t_rest, dt=0.1):
     speed = float(run.history["max_speed"][-1])
     u[:, :2 * ne] = 0.0  # linearise about rest
     K, M = (to_sparse(J) for J in eu.linearise(run.scene, u, mat))
-    s, v = leading_eigenvalues(K, M)
-    top = s[0]
+    rate, v = dominant_growth(K, M)
+    s, _ = leading_eigenvalues(K, M)
     v = v.reshape(n_xi, -1)
     col = int(np.argmax(np.abs(v).max(axis=1)))
     poly = np.abs(v[:, 3 * ne - 1:]).max()
     vel = np.abs(v[:, :2 * ne]).max()
+    top = complex(s[0]) if s is not None else complex(rate, 0.0)
     out = {"grid": f"{n_eta}x{n_xi}", "field": field, "unknowns": int(K.shape[0]),
            "status": run.status, "t": float(run.history["t"][-1]), "max_speed": speed,
            "h_min": float(run.history["h_min"][-1]), "run_wall_s": wall,
-           "leading": [[float(x.real), float(x.imag)] for x in s[:6]],
+           "max_real_power_iteration": rate,
+           "leading_dense": None if s is None else [[float(x.real), float(x.imag)]
+                                                     for x in s[:6]],
            "max_real": float(top.real), "mode_z": float(run.scene.grid.xi[col]),
            "mode_velocity_over_polymer": float(vel / poly) if poly > 0 else float("nan"),
            "bdf2_rate": {str(d): bdf2_rate(top, d) for d in (0.5, 0.1, 0.05)}}
     print(f"{out['grid']:>7} {field:>12}: t = {out['t']:.0f}, speed {speed:.2e}, "
-          f"max Re s = {top.real:+.3e} (Im {top.imag:+.2e}) at z = {out['mode_z']:.2f}; "
+          f"max Re s = {top.real:+.3e} (power iteration {rate:+.3e}), mode at z = "
+          f"{out['mode_z']:.2f}; "
           f"BDF2 rate at dt 0.1: {out['bdf2_rate']['0.1']:+.3e}", flush=True)
     return out
 

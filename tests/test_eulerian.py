@@ -254,29 +254,32 @@ def test_finite_lam_thread_thins_at_the_elasto_capillary_rate():
 
 
 def _rest_spectrum(field):
-    """Eigenvalues of the Fig. 3 scene's rest state (7 x 51, after the collapse, velocity set
-    to zero), all of them (dense QZ on 34 x 51 or 48 x 51 unknowns)."""
+    """Eigenvalues of the Fig. 3 scene's rest state (7 x 51 at t = 45, once the thread has
+    formed; velocity set to zero), all of them (dense QZ on 34 x 51 or 48 x 51 unknowns).
+    With A advected this grid fails at t = 53 (dt = 0.5)."""
     import scipy.linalg as sl
 
     from jaxvisco import _banded as bd
 
     mat = jv.OldroydB(0.0119, float("inf"), 0.79)
-    run = eu.collapse(mat, eps=0.05, n_xi=51, n_eta=7, dt=0.5, t_end=60.0,
+    run = eu.collapse(mat, eps=0.05, n_xi=51, n_eta=7, dt=0.5, t_end=45.0,
                       steady_speed=1e-30, polymer_field=field)
     assert run.status == "completed", run.message
     u = np.asarray(run.u).copy()
     u[:, :14] = 0.0
     K, M = (np.asarray(bd.to_dense(J)) for J in eu.linearise(run.scene, u, mat))
     s = sl.eig(K, -M, right=False)
-    return s[np.isfinite(s)]
+    # the algebraic rows (continuity, boundary conditions) give infinite eigenvalues, which
+    # QZ returns as inf or as round-off quotients beyond 1e10
+    return s[np.isfinite(s) & (np.abs(s) < 1e10)]
 
 
 @pytest.mark.slow
 def test_rest_state_is_stable_with_labels_and_not_with_the_conformation():
     """Method I at rest (issue 11): advecting A, the linearised semi-discrete rest state has
-    growing modes (measured max Re s = 0.37 at dt 0.1 and 0.14 at dt 0.5, surface modes of
-    A at the thread/drop junction, z = 3.3); advecting the labels, every mode decays or is
-    neutral (measured max Re s = 1e-10, round-off of the QZ on a cluster of neutral modes)."""
+    growing modes (measured max Re s = 0.27, surface modes of A at the thread/drop
+    junction); advecting the labels, every mode decays or is neutral (measured max Re s =
+    9e-11, round-off of the QZ on a cluster of neutral modes)."""
     s_A = _rest_spectrum("conformation")
     s_X = _rest_spectrum("labels")
     assert s_A.real.max() > 0.05
