@@ -7,13 +7,12 @@ Contract:
   and ``eta in [0, 1]`` (Chebyshev); so ``d_r = (1/h) d_eta``, ``d_z = d_xi - s d_eta`` with
   ``s = eta h_xi / h``, and ``d_t|_(r,z) = d_t|_(xi,eta) - (eta h_t / h) d_eta``.
 - Unknowns per xi column: ``u_r``, ``u_z`` on every eta node, the pressure on the interior
-  eta nodes (the P_N - P_{N-2} pairing of :mod:`jaxvisco._axisym`) and the xi half nodes
-  (column i holds ``p(xi_{i+1/2})``, the last column a dummy with the equation dummy = 0;
-  continuity is imposed there, and the momentum rows get the nodal pressure and its
-  gradient by staggered FD4), the surface height ``h``, and, only when the material has a
-  polymer (``G > 0``), the labels ``R, Z`` (lam = inf, a = +-1) or the conformation tensor
-  ``A_rr, A_rz, A_zz, A_tt`` on every node (see :class:`Scene`).
-- Equations (units R0, gamma/R0, sqrt(rho R0^3/gamma)): interior nodes carry
+  eta nodes (the P_N - P_{N-2} pairing of :mod:`jaxvisco._axisym`; on the xi nodes: the
+  half-node pressure of the equilibrium made the rest state of the A field more unstable
+  here, see ``benchmarks/rest_state.py``), the surface height ``h``, and, only when the
+  material has a polymer (``G > 0``), the labels ``R, Z`` (lam = inf, a = +-1) or the
+  conformation tensor ``A_rr, A_rz, A_zz, A_tt`` on every node (see :class:`Scene`).
+- Equations (units R0, gamma/R0, sqrt(rho R0^3/gamma)): interior nodes carry continuity and
   ``Dv/Dt = div T`` (eq. NS) with ``T = -p I + Oh (L + L^T) + sigma_p(A)``, ``sigma_p`` the
   material's ``2a W_A . A`` stress (eq. sigma_A); second derivatives enter through the chain
   rule on the pointwise ``T`` (``jax.jvp``), so rows reach 2 columns either side. On the
@@ -137,10 +136,8 @@ class Scene(eqx.Module, strict=True):
         eps = self.eps if eps is None else eps
         h = 1 - eps * jnp.cos(jnp.asarray(grid.xi) / 2)
         z = jnp.zeros((nx, ne))
-        xh = jnp.asarray(grid.xi_half)
-        kappa = graph_curvature(1 - eps * jnp.cos(xh / 2), 0.5 * eps * jnp.sin(xh / 2),
-                                0.25 * eps * jnp.cos(xh / 2))
-        p = jnp.zeros((nx, ne - 2)).at[:-1].set(kappa[:, None])  # half nodes; dummy row
+        kappa = graph_curvature(h, gr.d_xi(h, grid), gr.d2_xi(h, grid))
+        p = jnp.broadcast_to(kappa[:, None], (nx, ne - 2))
         P = None
         if self.labels:
             XI, ETA = (jnp.asarray(a) for a in grid.mesh())
@@ -235,11 +232,7 @@ def make_residual(scene: Scene):
             d[name + "_xx"] = gr.d2_xi(f, grid, parity=par)
             d[name + "_xe"] = gr.d_xi(d[name + "_e"], grid, parity=par)
             d[name + "_ee"] = gr.d2_eta(f, grid)
-        # the pressure lives on the xi half nodes (column i holds p(xi_{i+1/2}); the last
-        # column's is a dummy): nodal values and gradient by staggered FD4
-        p_half = p
-        p, p_x = gr.from_half(p_half[:-1], grid), gr.d_from_half(p_half[:-1], grid)
-        p_e = p @ Dp.T
+        p_x, p_e = gr.d_xi(p, grid, parity="even"), p @ Dp.T
 
         # ---- momentum and continuity at interior nodes
         bc = lambda a: jnp.broadcast_to(a, (nx, ne))[:, I]
@@ -282,15 +275,8 @@ def make_residual(scene: Scene):
 
         mom_r = material_rate("ur", urt) - div_r
         mom_z = material_rate("uz", uzt) - div_z
-        # continuity at the half nodes, where the pressure lives
-        half = lambda f, par: gr.to_half(f, grid, parity=par)
-        h_h = half(h, "even")[:, None]
-        s_h = eta[None, I] * gr.d_to_half(h, grid, parity="even")[:, None] / h_h
-        cont = (half(d["ur_e"], "even")[:, I] / h_h
-                + half(ur, "even")[:, I] / (h_h * eta[None, I])
-                + gr.d_to_half(uz, grid, parity="odd")[:, I]
-                - s_h * half(d["uz_e"], "odd")[:, I])
-        cont = jnp.concatenate([cont, p_half[-1:]], axis=0)
+        cont = (d["ur_e"][:, I] / hI + ur[:, I] / rI + d["uz_x"][:, I]
+                - sI * d["uz_e"][:, I])
 
         # ---- surface: stress balance with kappa (eq. kappa) and the kinematic condition
         S = ne - 1
@@ -408,8 +394,7 @@ class ThreadState(eqx.Module, strict=True):
     """One state of a thread scene with named fields, from :meth:`Collapse.state`.
 
     ``h`` (n_xi,) the surface height at ``z = xi``; ``u_r``, ``u_z`` (n_xi, n_eta) the
-    velocity; ``p`` (n_xi, n_eta - 2) the pressure on the interior eta nodes and the xi half
-    nodes (the last row a dummy); ``A``
+    velocity; ``p`` (n_xi, n_eta - 2) the pressure on the interior eta nodes; ``A``
     (n_xi, n_eta, 4) the conformation tensor (rr, rz, zz, tt), built from the labels where the
     scene carries those, None for a Newtonian scene; ``labels`` (n_xi, n_eta, 2) the
     reference position ``(R, Z)`` or None; ``r``, ``z`` (n_xi, n_eta) the mesh."""

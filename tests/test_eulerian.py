@@ -255,8 +255,7 @@ def test_finite_lam_thread_thins_at_the_elasto_capillary_rate():
 
 def _rest_spectrum(field):
     """Eigenvalues of the Fig. 3 scene's rest state (7 x 51 at t = 45, once the thread has
-    formed; velocity set to zero), all of them (dense QZ on 34 x 51 or 48 x 51 unknowns).
-    With A advected this grid fails at t = 53 (dt = 0.5)."""
+    formed; velocity set to zero), all of them (dense QZ on 34 x 51 or 48 x 51 unknowns)."""
     import scipy.linalg as sl
 
     from jaxvisco import _banded as bd
@@ -277,9 +276,9 @@ def _rest_spectrum(field):
 @pytest.mark.slow
 def test_rest_state_is_stable_with_labels_and_not_with_the_conformation():
     """Method I at rest (issue 11): advecting A, the linearised semi-discrete rest state has
-    growing modes (measured max Re s = 0.27, surface modes of A at the thread/drop
+    growing modes (measured max Re s = 0.14, surface modes of A at the thread/drop
     junction); advecting the labels, every mode decays or is neutral (measured max Re s =
-    9e-11, round-off of the QZ on a cluster of neutral modes)."""
+    8e-11, round-off of the QZ on a cluster of neutral modes)."""
     s_A = _rest_spectrum("conformation")
     s_X = _rest_spectrum("labels")
     assert s_A.real.max() > 0.05
