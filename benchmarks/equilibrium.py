@@ -97,6 +97,8 @@ def main():
     p = argparse.ArgumentParser()
     p.add_argument("--parts", nargs="+", default=["timing", "convergence", "soft"])
     p.add_argument("--out", default="benchmarks/results/equilibrium.json")
+    p.add_argument("--conditioning-grids", nargs="+",
+                   default=["7x301", "9x301", "11x301", "9x601", "11x601", "11x1501", "11x2001"])
     args = p.parse_args()
     out = {"machine": platform.platform(), "processor": platform.processor()}
 
@@ -151,8 +153,7 @@ def main():
 
     if "conditioning" in args.parts:
         out["conditioning"] = []
-        for g in ("7x301", "9x301", "11x301", "7x601", "9x601", "11x601", "11x1001",
-                  "11x1501", "11x2001"):
+        for g in args.conditioning_grids:
             ne, nx = (int(v) for v in g.split("x"))
             rec = sigma_min(nx, ne)
             out["conditioning"].append(rec)
