@@ -211,7 +211,10 @@ def test_fig3_thread_rests_on_the_elastic_equilibrium():
     with the equilibrium): the thread collapses onto a plateau that stays flat and has the
     shape of the converged Lagrangian equilibrium (1001 points). With lam = inf the
     time-step error of the collapse stays in the final shape, so the comparison is made at
-    the smaller dt and, for h_min, after removing the dt^2 error by Richardson extrapolation."""
+    the smaller dt and, for h_min, after removing the dt^2 error by Richardson extrapolation.
+    The "measured" values below were recorded with A advected against the collocated
+    equilibrium; with labels (the default now) and the half-node equilibrium the bounds hold
+    (on 9 x 201 at dt = 0.1 alone: 1.1e-3 in shape, at the junction)."""
     mat = jv.OldroydB(0.0119, float("inf"), 0.79)
     runs = [eu.collapse(mat, eps=0.05, n_xi=201, n_eta=9, dt=dt, t_end=60.0)
             for dt in (0.1, 0.05)]
