@@ -22,6 +22,7 @@ Printed and saved as JSON; compare two runs as ratios on the same machine.
 """
 
 import argparse
+import json
 import platform
 import time
 
@@ -155,7 +156,12 @@ def main():
     p.add_argument("--t-rest", type=float, default=60.0)
     p.add_argument("--out", default="benchmarks/results/rest_state.json")
     a = p.parse_args()
-    out = {"machine": platform.platform(), "scene": FIG3, "t_rest": a.t_rest}
+    try:  # parts merge into an existing file, so that one part can be rerun alone
+        with open(a.out) as f:
+            out = json.load(f)
+    except (OSError, ValueError):
+        out = {}
+    out.update({"machine": platform.platform(), "scene": FIG3, "t_rest": a.t_rest})
     # written after every case, so that an interrupted run keeps what it measured
     if "eigen" in a.parts:
         out["eigen"] = []
