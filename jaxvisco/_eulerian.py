@@ -221,6 +221,15 @@ def make_residual(scene: Scene):
         hxx = gr.d2_xi(h, grid, parity="even")
         hxb, htb = hx[:, None], ht[:, None]
         s = eta[None, :] * hxb / hb
+
+        def material_rate(f_t, f_x, f_e):
+            """``Df/Dt`` at every node from the time derivative at fixed (xi, eta):
+            ``d_t|_(r,z) = d_t|_(xi,eta) - (eta h_t / h) d_eta`` plus ``u . grad f`` on the
+            mapping (trailing component axes broadcast)."""
+            x = lambda a: a.reshape(a.shape + (1,) * (f_e.ndim - 2))
+            mesh, sv = x(eta[None, :] * htb / hb), x(s)
+            return f_t - mesh * f_e + x(ur) * f_e / x(hb) + x(uz) * (f_x - sv * f_e)
+
         d = {}
         fields = [("ur", ur, "even"), ("uz", uz, "odd")]
         if labels:
@@ -266,15 +275,8 @@ def make_residual(scene: Scene):
         rI = hI * eta[None, I]
         div_r = T_r[..., 0] + T_z[..., 1] + (T[..., 0] - T[..., 3]) / rI
         div_z = T_r[..., 1] + T_z[..., 2] + T[..., 1] / rI
-        mesh = (eta[None, :] * htb / hb)[:, I]  # d_t|_(r,z) = d_t|_(xi,eta) - mesh d_eta
-
-        def material_rate(f, ft):
-            f_r = d[f + "_e"][:, I] / hI
-            f_z = d[f + "_x"][:, I] - sI * d[f + "_e"][:, I]
-            return ft[:, I] - mesh * d[f + "_e"][:, I] + ur[:, I] * f_r + uz[:, I] * f_z
-
-        mom_r = material_rate("ur", urt) - div_r
-        mom_z = material_rate("uz", uzt) - div_z
+        mom_r = material_rate(urt, d["ur_x"], d["ur_e"])[:, I] - div_r
+        mom_z = material_rate(uzt, d["uz_x"], d["uz_e"])[:, I] - div_z
         cont = (d["ur_e"][:, I] / hI + ur[:, I] / rI + d["uz_x"][:, I]
                 - sI * d["uz_e"][:, I])
 
@@ -300,13 +302,8 @@ def make_residual(scene: Scene):
 
         # ---- labels at every node: DX/Dt = 0 (on the surface the advection is tangential)
         if labels:
-            def advect(f):
-                f_e = d[f + "_e"]
-                return (d[f + "_t"] - (eta[None, :] * htb / hb) * f_e + ur * f_e / hb
-                        + uz * (d[f + "_x"] - s * f_e))
-
-            d["R_t"], d["Z_t"] = At[..., 0], At[..., 1]
-            parts.append(jnp.concatenate([advect("R"), advect("Z")], axis=1))
+            parts.append(jnp.concatenate([material_rate(At[..., c], d[f + "_x"], d[f + "_e"])
+                                          for c, f in ((0, "R"), (1, "Z"))], axis=1))
         # ---- conformation tensor at every node (axis limit for u_r/r)
         elif polymer:
             L = jax.vmap(jax.vmap(graph_gradient))(
@@ -318,11 +315,7 @@ def make_residual(scene: Scene):
             rate = La @ At3 + At3 @ jnp.swapaxes(La, -1, -2)
             if scene.relax:
                 rate = rate + material.relaxation_rate(At3)
-            A_r = A_e / hb[..., None]
-            A_z = A_x - s[..., None] * A_e
-            adv = (At - (eta[None, :] * htb / hb)[..., None] * A_e + ur[..., None] * A_r
-                   + uz[..., None] * A_z)
-            R_A = adv - components(rate)
+            R_A = material_rate(At, A_x, A_e) - components(rate)
             parts.append(R_A.transpose(0, 2, 1).reshape(nx, -1))
         return jnp.concatenate(parts, axis=1), jnp.zeros((0,), u.dtype)
 
