@@ -63,10 +63,8 @@ def sigma_min(n_xi, n_eta, iters=60):
 
     res = jv.elastic_equilibrium(100.0, n_xi=n_xi, n_eta=n_eta)
     thread = ax.Thread(n_xi, n_eta)
-    energy = jv.NeoHookean(1.0)
-    c = eq._unit_isotropic_stress(energy)
-    u = res.path[0].u if res.path else eq._initial_guess(thread, energy, c)
-    args = eq._Args(G=np.asarray(100.0), energy=energy, c=np.asarray(c))
+    u = res.path[0].u if res.path else eq._initial_guess(thread)
+    args = eq._material_args(jv.Material(energy=jv.NeoHookean(1.0)), 100.0)
     rows, cols, vals = bd.coo(bd.assemble(eq.make_residual(thread), np.asarray(u),
                                           np.zeros((0,)), args))
     n = u.shape[0] * u.shape[1]

@@ -13,6 +13,7 @@ from ._axisym import Thread as Thread
 from ._equilibrium import Continuation as Continuation
 from ._equilibrium import EquilibriumState as EquilibriumState
 from ._equilibrium import elastic_equilibrium as elastic_equilibrium
+from ._equilibrium import shear_modulus as shear_modulus
 from ._eulerian import Collapse as Collapse
 from ._eulerian import Scene as Scene
 from ._eulerian import ThreadState as ThreadState
@@ -58,5 +59,7 @@ from ._material import OldroydB as OldroydB
 from ._material import SecondInvariant as SecondInvariant
 from ._material import invariants as invariants
 from ._material import parameter_names as parameter_names
+from ._status import NewtonResult as NewtonResult
+from ._status import RunStatus as RunStatus
 
 __version__ = "0.1.0"

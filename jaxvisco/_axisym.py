@@ -45,11 +45,12 @@ def _barycentric(x: np.ndarray):
     return w
 
 
-def interior_matrices(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """For a polynomial given at the interior Chebyshev points: its eta-derivative at those
-    points (n-2, n-2) and its values at all n points (n, n-2)."""
+def interior_matrices(n: int, *, surface: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """For a polynomial given at the interior Chebyshev points (and, with ``surface``, at
+    eta = 1 too): its eta-derivative at the interior points (n-2, m) and its values at all
+    n points (n, m), m = n - 2 (n - 1 with ``surface``)."""
     eta = gr.chebyshev_points(n)
-    x = eta[1:-1]
+    x = eta[1:] if surface else eta[1:-1]
     w = _barycentric(x)
     m = len(x)
     D = np.zeros((m, m))
@@ -58,6 +59,7 @@ def interior_matrices(n: int) -> tuple[np.ndarray, np.ndarray]:
             if i != j:
                 D[i, j] = (w[j] / w[i]) / (x[i] - x[j])
         D[i, i] = -D[i].sum()
+    D = D[: n - 2]
     E = np.zeros((n, m))
     for k, e in enumerate(eta):
         hit = np.isclose(e, x, rtol=0, atol=1e-15)

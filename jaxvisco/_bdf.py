@@ -32,6 +32,7 @@ import numpy as np
 
 from ._banded import placeholder
 from ._newton import SUCCESS, _factor_at, newton_solve
+from ._status import RunStatus
 
 
 def bdf2_coefficients(dt, dt_prev, first):
@@ -69,7 +70,8 @@ def _step(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, newton_
 class Run(eqx.Module, strict=True):
     """A run: ``t`` (accepted times, t[0] = t0), the states ``u``/``g`` at those times, Newton
     iterations, Jacobian factorizations and the step used for each, counts of rejected
-    steps, and ``status`` (``completed``, ``event``, ``failed``) with a ``message``."""
+    steps, ``status`` (a :class:`RunStatus`: completed, event or failed), ``event`` (the
+    index of the event that stopped the run, -1 if none) and a ``message``."""
 
     t: np.ndarray
     u: np.ndarray
@@ -78,7 +80,8 @@ class Run(eqx.Module, strict=True):
     factorizations: np.ndarray
     dt: np.ndarray
     rejected: int
-    status: str
+    status: RunStatus
+    event: int
     message: str
     wall_time: float
 
@@ -141,7 +144,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     u_prev, t, dt, dt_prev, first = u, t0, dt0, dt0, True
     if previous is not None:
         u_prev, dt_prev, first = jnp.asarray(previous[0]), float(previous[1]), False
-    rejected, status, message = 0, "completed", f"reached t_end = {t_end}"
+    rejected, status, message, event = 0, RunStatus.COMPLETED, f"reached t_end = {t_end}", -1
     start = time.perf_counter()
     for _ in range(max_steps):
         if t >= t_end - 1e-12 * max(1.0, abs(t_end)):
@@ -177,7 +180,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
             rejected += 1
             dt *= shrink
             if dt < dt_min:
-                status = "failed"
+                status = RunStatus.FAILED
                 message = (f"step rejected at t = {t:.6g} with dt = {dt / shrink:.3g} < dt_min "
                            f"after Newton failure or error test; last good state kept")
                 break
@@ -195,17 +198,18 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
             on_step(t, u, g, int(sol.iterations), int(sol.factorizations))
         hit = [i for i, ev in enumerate(events) if bool(ev(t, u, g))]
         if hit:
-            status, message = "event", f"event {hit[0]} at t = {t:.6g}"
+            status, message, event = RunStatus.EVENT, f"event {hit[0]} at t = {t:.6g}", hit[0]
             break
         if rtol is not None:
             dt = dt * float(np.clip(0.9 * max(err, 1e-10) ** (-1 / 3), 0.2, 2.0))
         else:
             dt = min(dt * grow, dt0)
     else:
-        status, message = "failed", f"max_steps = {max_steps} reached at t = {t:.6g}"
+        status, message = RunStatus.FAILED, f"max_steps = {max_steps} reached at t = {t:.6g}"
     return Run(t=np.array(ts), u=np.stack(us), g=np.stack(gs), newton_iterations=np.array(its),
                factorizations=np.array(nfs), dt=np.array(dts), rejected=rejected,
-               status=status, message=message, wall_time=time.perf_counter() - start)
+               status=status, event=event, message=message,
+               wall_time=time.perf_counter() - start)
 
 
 def integrate_fixed(residual, u0, g0, args, *, t0, dt, n_steps: int, periodic: bool = False,

@@ -225,18 +225,21 @@ def cmd_rheometry(args) -> int:
     return 0
 
 
-ENERGIES = ("neo-hookean", "mooney-rivlin", "gent")
+ENERGIES = ("neo-hookean", "mooney-rivlin", "gent", "lower-convected")
 
 
-def _energy(args):
+def _elastic_material(args):
+    """The elastic material of ``--model`` (unit shear modulus; --G sets the modulus)."""
     import jaxvisco
 
     if args.model == "neo-hookean":
-        return jaxvisco.NeoHookean(1.0)
+        return jaxvisco.Material(energy=jaxvisco.NeoHookean(1.0))
     if args.model == "mooney-rivlin":
-        return jaxvisco.MooneyRivlin(0.5 - args.C2, args.C2)
+        return jaxvisco.Material(energy=jaxvisco.MooneyRivlin(0.5 - args.C2, args.C2))
     if args.model == "gent":
-        return jaxvisco.Gent(1.0, args.L)
+        return jaxvisco.Material(energy=jaxvisco.Gent(1.0, args.L))
+    if args.model == "lower-convected":  # the elastic limit of Oldroyd-A (a = -1)
+        return jaxvisco.LCM(1.0, math.inf)
     raise CLIError(f"unknown model {args.model!r}; choose from {', '.join(ENERGIES)}")
 
 
@@ -253,11 +256,11 @@ def cmd_equilibrium(args) -> int:
         raise CLIError("--C2 must satisfy 0 <= C2 < 0.5 (C1 = 0.5 - C2 keeps unit modulus)")
     out = Path(args.out)
     try:
-        energy = _energy(args)
+        material = _elastic_material(args)
         print(f"jaxvisco equilibrium: {args.model}, eps = {args.eps}, grid {args.neta} x "
               f"{args.nxi}, G = {', '.join(_gtag(g) for g in sorted(Gs, reverse=True))} "
               f"(continuation from G = {args.G_start:g})", flush=True)
-        res = elastic_equilibrium(Gs, energy=energy, eps=args.eps, n_xi=args.nxi,
+        res = elastic_equilibrium(Gs, material=material, eps=args.eps, n_xi=args.nxi,
                                   n_eta=args.neta, G_start=args.G_start,
                                   progress=lambda m: print("  " + m, flush=True))
     except ValueError as e:

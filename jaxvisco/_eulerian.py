@@ -49,6 +49,7 @@ from ._axisym import (
 from ._config import ensure_x64
 from ._kinematics import slip_velocity_gradient
 from ._material import AbstractMaterial, Newtonian
+from ._status import RunStatus
 from ._validate import _concrete, check
 
 
@@ -413,13 +414,13 @@ def thread_state(scene: Scene, u) -> ThreadState:
 
 class Collapse(eqx.Module, strict=True):
     """A run: ``history`` (dict of arrays, keys ``HISTORY``), ``snapshots`` (times and states
-    ``u``), ``status`` (``steady``, ``breakup``, ``completed`` or ``failed``), ``message``,
-    ``wall_time``, the ``scene`` and the final state ``u`` (named fields: :meth:`state`)."""
+    ``u``), ``status`` (a :class:`RunStatus`: ``STEADY``, ``BREAKUP``, ``COMPLETED`` or
+    ``FAILED``), ``message``, ``wall_time``, the ``scene`` and the final state ``u`` (named fields: :meth:`state`)."""
 
     history: dict
     snapshot_times: np.ndarray
     snapshots: np.ndarray
-    status: str
+    status: RunStatus
     message: str
     wall_time: float
     scene: Scene
@@ -557,11 +558,11 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
                          reuse_factors=reuse_factors,
                          previous=previous)
     status, message = run.status, run.message
-    if status == "event":
-        status = "breakup" if "event 0" in message else "steady"
-        message = (f"h_min < {h_break} at t = {run.t[-1]:.6g}" if status == "breakup" else
-                   f"max speed < {steady_speed} at t = {run.t[-1]:.6g}")
-    if status == "failed":
+    if status == RunStatus.EVENT:
+        status = (RunStatus.BREAKUP, RunStatus.STEADY)[run.event]
+        message = (f"h_min < {h_break} at t = {run.t[-1]:.6g}" if status == RunStatus.BREAKUP
+                   else f"max speed < {steady_speed} at t = {run.t[-1]:.6g}")
+    if status == RunStatus.FAILED:
         message = f"{message}; {_diagnosis(scene, np.asarray(run.u[-1]), material, hist)}"
     if snaps_t[-1] != float(run.t[-1]):
         snaps_t.append(float(run.t[-1]))

@@ -28,16 +28,17 @@ import jax.numpy as jnp
 from jaxtyping import Array
 
 from . import _banded as bd
+from ._status import NewtonResult
 
-RESULTS = {0: "successful", 1: "maximum number of Newton iterations reached",
-           2: "non-finite residual or step (diverged)", 3: "line search failed to reduce |F|"}
-SUCCESS, MAX_STEPS, DIVERGED, LINESEARCH = 0, 1, 2, 3
+# integer codes for use inside jit; NewtonResult(code) names them outside
+SUCCESS, MAX_STEPS, DIVERGED, LINESEARCH = (int(r) for r in NewtonResult)
+RESULTS = {int(r): r.message for r in NewtonResult}
 
 
 class NewtonSolution(eqx.Module, strict=True):
-    """``u``, ``g``; ``result`` (see ``RESULTS``); ``iterations``; ``factorizations``; the
-    RMS residual after each iteration in ``history`` (NaN past the last); ``factors`` of the
-    last Jacobian (for reuse)."""
+    """``u``, ``g``; ``result`` (a :class:`NewtonResult` code); ``iterations``;
+    ``factorizations``; the RMS residual after each iteration in ``history`` (NaN past the
+    last); ``factors`` of the last Jacobian (for reuse)."""
 
     u: Array
     g: Array

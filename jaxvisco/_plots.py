@@ -77,3 +77,29 @@ def collapse_figures(run, material, out) -> list:
         fig.savefig(paths[1], dpi=120)
         plt.close(fig)
     return paths
+
+
+def comparison_figure(state, run, path, *, every: int = 20) -> None:
+    """Fig. 5 of the paper: the surface ``h(z)`` of the elastic equilibrium ``state`` (red
+    dots, every ``every``-th Lagrangian point) over the final shape of a collapse ``run``
+    (line), with their difference below (linear interpolation of the equilibrium)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = run.state()
+    z, h = np.asarray(s.z[:, -1]), np.asarray(s.h)
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True,
+                                 gridspec_kw={"height_ratios": [3, 1.4]})
+    ax.plot(z, h, color="k", lw=1.2, label=f"method I at t = {float(run.history['t'][-1]):g}")
+    ax.plot(state.z_surface[::every], state.h[::every], "o", color="tab:red", ms=3,
+            label=f"elastic equilibrium, G = {state.G:g}")
+    ax.set_ylabel("h")
+    ax.legend(fontsize=8)
+    bx.plot(z, h - np.interp(z, state.z_surface, state.h), color="tab:blue", lw=1)
+    bx.set_ylabel("difference")
+    bx.set_xlabel("z")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

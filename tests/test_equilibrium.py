@@ -42,12 +42,15 @@ def test_fejer_rule_exact_on_polynomials(n):
 
 
 @pytest.mark.parametrize("n", [5, 9, 12])
-def test_interior_pressure_matrices_exact_on_polynomials(n):
+@pytest.mark.parametrize("surface", [False, True])
+def test_interior_pressure_matrices_exact_on_polynomials(n, surface):
     eta = gr.chebyshev_points(n)
-    x = eta[1:-1]
-    D, E = ax.interior_matrices(n)
-    for k in range(n - 2):  # degree <= n - 3 is exact on n - 2 points
-        np.testing.assert_allclose(D @ x**k, k * x ** max(k - 1, 0) * (k > 0), atol=1e-11)
+    x = eta[1:] if surface else eta[1:-1]
+    D, E = ax.interior_matrices(n, surface=surface)
+    assert D.shape == (n - 2, len(x)) and E.shape == (n, len(x))
+    for k in range(len(x)):  # degree < m is exact on m points
+        np.testing.assert_allclose(D @ x**k, k * eta[1:-1] ** max(k - 1, 0) * (k > 0),
+                                   atol=1e-10)
         np.testing.assert_allclose(E @ x**k, eta**k, atol=1e-12)
 
 
@@ -64,6 +67,22 @@ def test_bad_input_is_rejected_before_compiling():
         jv.elastic_equilibrium(0.1, n_xi=5)
     with pytest.raises(TypeError, match="AbstractEnergy"):
         jv.elastic_equilibrium(0.1, energy=lambda B: jnp.trace(B))
+    with pytest.raises(ValueError, match="lam = inf"):
+        jv.elastic_equilibrium(0.1, material=jv.OldroydB(1.0, 2.0))
+    with pytest.raises(ValueError, match="a = 1"):
+        jv.elastic_equilibrium(0.1, material=jv.JohnsonSegalman(1.0, jnp.inf, 0.5))
+    with pytest.raises(TypeError, match="not both"):
+        jv.elastic_equilibrium(0.1, material=jv.UCM(1.0, jnp.inf), energy=jv.NeoHookean(1.0))
+
+
+def test_shear_modulus_of_the_elastic_materials():
+    """``d sigma_xy / d gamma`` at rest: G for neo-Hookean, UCM at lam = inf and the
+    lower-convected limit (a = -1), 2 (C1 + C2) for Mooney-Rivlin, G for Gent."""
+    for m, G in [(jv.Material(energy=jv.NeoHookean(1.7)), 1.7), (jv.UCM(0.3, jnp.inf), 0.3),
+                 (jv.LCM(0.3, jnp.inf), 0.3),
+                 (jv.Material(energy=jv.MooneyRivlin(0.4, 0.1)), 1.0),
+                 (jv.Material(energy=jv.Gent(2.0, 5.0)), 2.0)]:
+        assert abs(float(eq.shear_modulus(m)) - G) < 1e-12 * G
 
 
 @pytest.mark.slow
@@ -72,10 +91,8 @@ def test_residual_is_block_banded():
     the mapping, parity and surface terms included) at a deformed, non-equilibrium state."""
     thread = ax.Thread(13, 7, eps=0.2)
     fn = eq.make_residual(thread)
-    energy = jv.MooneyRivlin(0.4, 0.1)
-    args = eq._Args(G=jnp.asarray(0.3), energy=energy,
-                    c=jnp.asarray(eq._unit_isotropic_stress(energy)))
-    u = eq._initial_guess(thread, energy, 0.0)
+    args = eq._material_args(jv.Material(energy=jv.MooneyRivlin(0.4, 0.1)), 0.3)
+    u = eq._initial_guess(thread)
     rng = np.random.default_rng(0)
     u = u * (1 + 0.05 * jnp.asarray(rng.standard_normal(u.shape)))
     g = jnp.zeros((0,))
@@ -142,9 +159,9 @@ def test_equilibrium_is_a_constrained_minimum_of_the_discrete_energy(soft):
     """Along a volume-preserving deformation of the equilibrium the total energy (elastic +
     surface) is stationary and convex; at the reference shape it is not stationary."""
     thread = ax.Thread(NX, NE)
-    energy = jv.NeoHookean(1.0)
+    material = jv.Material(energy=jv.NeoHookean(1.0))
     st = soft.at(0.1)
-    E = jax.jit(lambda r, z: eq.total_energy(thread, energy, 0.1, r, z))
+    E = jax.jit(lambda r, z: eq.total_energy(thread, material, 0.1, r, z))
     d = 1e-3
     r, z = jnp.asarray(st.r), jnp.asarray(st.z)
     e0, ep, em = E(r, z), E(*_flow(r, z, d)), E(*_flow(r, z, -d))
@@ -163,7 +180,7 @@ def test_equilibrium_is_a_constrained_minimum_of_the_discrete_energy(soft):
     assert curv > 0
     fine = ax.Thread(2 * NX - 1, NE)
     st_f = jv.elastic_equilibrium(0.1, n_xi=2 * NX - 1, n_eta=NE).at(0.1)
-    E_f = jax.jit(lambda r, z: eq.total_energy(fine, energy, 0.1, r, z))
+    E_f = jax.jit(lambda r, z: eq.total_energy(fine, material, 0.1, r, z))
     A_f = jax.jit(lambda r, z: gr.surface_area(gr.metric(r, z, fine.grid), fine.grid))
     r, z = jnp.asarray(st_f.r), jnp.asarray(st_f.z)
     ratio_f = abs(float(E_f(*_flow(r, z, d)) - E_f(*_flow(r, z, -d))) /
@@ -216,7 +233,8 @@ def test_cli_writes_summary_shapes_fields_and_figure(tmp_path, capsys):
                     "newton_iterations", "wall_time_s"):
             assert np.isfinite(s[key])
     shape = np.loadtxt(out / "shape_G0.3.csv", delimiter=",", skiprows=1)
-    assert shape.shape == (41, 2) and shape[0, 0] == 0.0
+    # the neck's mirror plane z = 0 (its row is z - Z = 0, met to Newton's round-off)
+    assert shape.shape == (41, 2) and abs(shape[0, 0]) < 1e-14
     f = np.load(out / "fields_G0.5.npz")
     assert f["sigma"].shape == (41, 7, 3, 3)
     assert (out / "equilibrium.png").stat().st_size > 10_000
@@ -228,28 +246,33 @@ def test_cli_rejects_bad_input(tmp_path, capsys):
     assert cli(["equilibrium", "--model", "hooke", "--out", str(tmp_path)]) == 2
 
 
-@pytest.mark.slow
-def test_pressure_on_half_nodes_keeps_the_reference_jacobian_well_conditioned():
-    """Issue 11: with pressure and det F = 1 on the xi nodes, the smallest singular value of
-    the Jacobian at G = 100 was 3.5e-6 on 11 x 301 and fell like h^2 (a pressure sawtooth
-    that the centred FD4 gradient cannot see). With both on the half nodes it is measured
-    2.6e-4 on 11 x 301; 1e-4 is the bound (about 30 times the collocated value)."""
+def _sigma_min(n_xi, n_eta, G=100.0):
+    """Smallest singular value of the Jacobian at the reference state (Newton's first
+    iterate) by inverse iteration on J^T J with a sparse LU."""
     import scipy.sparse as sp
     import scipy.sparse.linalg as spl
 
-    res = jv.elastic_equilibrium(100.0, n_xi=301, n_eta=11)
-    assert res.status == "completed", res.message
-    thread = ax.Thread(301, 11)
-    energy = jv.NeoHookean(1.0)
-    args = eq._Args(G=jnp.asarray(100.0), energy=energy,
-                    c=jnp.asarray(eq._unit_isotropic_stress(energy)))
-    rows, cols, vals = bd.coo(bd.assemble(eq.make_residual(thread),
-                                          jnp.asarray(res.path[0].u), jnp.zeros((0,)), args))
-    n = 301 * (3 * 11 - 2)
+    thread = ax.Thread(n_xi, n_eta)
+    args = eq._material_args(jv.Material(energy=jv.NeoHookean(1.0)), G)
+    u = eq._initial_guess(thread)
+    rows, cols, vals = bd.coo(bd.assemble(eq.make_residual(thread), u, jnp.zeros((0,)), args))
+    n = u.size
     lu = spl.splu(sp.csc_matrix((vals, (rows, cols)), shape=(n, n)))
     x = np.random.default_rng(0).standard_normal(n)
-    for _ in range(60):  # inverse iteration on J^T J
+    for _ in range(40):
         y = lu.solve(lu.solve(x, trans="T"))
         lam = np.linalg.norm(y)
         x = y / lam
-    assert 1 / np.sqrt(lam) > 1e-4
+    return 1 / np.sqrt(lam)
+
+
+@pytest.mark.slow
+def test_pressure_space_has_no_singular_modes_in_xi_or_at_the_surface():
+    """Issue 11. With pressure and det F = 1 on the xi nodes the smallest singular value at
+    G = 100 fell like h^2 (3.5e-6 on 11 x 301: a pressure sawtooth the centred FD4 gradient
+    cannot see); with the interior pressure on the half nodes but the surface pressure
+    extrapolated, a surface mode (xi wavenumber 42, a boundary layer below the last
+    Chebyshev interval) made it 4.4e-9 on 7 x 401 and zero to round-off on 9 x 601. With the
+    surface pressure on the surface nodes it is measured 7.1e-5 on 7 x 401 (and 1.2e-5 on
+    11 x 2001, benchmarks/equilibrium.py); 1e-5 is the bound, 2000 times the old value."""
+    assert _sigma_min(401, 7) > 1e-5
