@@ -29,11 +29,11 @@ import json
 import platform
 import time
 
+import jax
 import numpy as np
 from _common import peak_gib, write_json
 
 import jaxvisco as jv
-from jaxvisco import _bdf
 from jaxvisco import _eulerian as eu
 
 FIG3 = dict(G=0.0119, Oh=0.79, eps=0.05)
@@ -115,8 +115,7 @@ def main():
             g, dt = item.split(":")
             ne, nx = (int(v) for v in g.split("x"))
             # each rung's wall time includes its compilation, as from a fresh process
-            eu._COMPILED.clear()
-            _bdf._STEPS.clear()
+            jax.clear_caches()
             t0 = time.perf_counter()
             run = eu.collapse(fig3(), eps=FIG3["eps"], n_xi=nx, n_eta=ne, dt=float(dt),
                               t_end=args.t_end, steady_speed=1e-6)

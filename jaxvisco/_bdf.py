@@ -86,25 +86,14 @@ class Run(eqx.Module, strict=True):
     wall_time: float
 
 
-_STEPS: dict = {}
-
-
-_MAX_COMPILED = 16
-
-
-def _jitted_step(residual, periodic, newton_kw):
-    """One compiled step per (residual, options): a second run of the same residual with
-    other ``args`` (parameter values) reuses the compiled code. The cache keeps the
-    ``_MAX_COMPILED`` most recently used steps."""
-    key = (residual, periodic, tuple(sorted(newton_kw.items())))
-    if key in _STEPS:
-        _STEPS[key] = _STEPS.pop(key)  # most recently used last
-    else:
-        while len(_STEPS) >= _MAX_COMPILED:
-            _STEPS.pop(next(iter(_STEPS)))
-        _STEPS[key] = eqx.filter_jit(lambda u, up, g, t, dt, dtp, first, args, fac, fresh: _step(
-            residual, u, up, g, t, dt, dtp, first, args, periodic, newton_kw, fac, fresh))
-    return _STEPS[key]
+@eqx.filter_jit
+def _jitted_step(residual, u, up, g, t, dt, dtp, first, args, periodic, newton_kw, fac, fresh):
+    """One compiled step per (residual, options), kept by JAX's compile cache: the residual,
+    ``periodic`` and ``newton_kw`` (a sorted tuple of items) are static, so a second run of
+    an equal residual (see :class:`jaxvisco._eulerian.Residual`) with other ``args``
+    (parameter values) reuses the compiled code."""
+    return _step(residual, u, up, g, t, dt, dtp, first, args, periodic, dict(newton_kw), fac,
+                 fresh)
 
 
 def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
@@ -134,7 +123,12 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     dt_min = dt0 * 1e-6 if dt_min is None else dt_min
     dt_max = (t_end - t0) if dt_max is None else dt_max
     newton_kw = dict(newton or {})
-    step = _jitted_step(residual, periodic, newton_kw)
+    options = tuple(sorted(newton_kw.items()))
+
+    def step(u, up, g, t, dt, dtp, first, args, fac, fresh):
+        return _jitted_step(residual, u, up, g, t, dt, dtp, first, args, periodic, options,
+                            fac, fresh)
+
     ts, us, gs, its, dts = [t0], [np.asarray(u0)], [np.asarray(g0)], [0], [0.0]
     nfs = [0]
     fac = placeholder(*np.shape(u0), np.shape(g0)[0], periodic=periodic,

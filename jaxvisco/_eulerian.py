@@ -25,6 +25,7 @@ Contract:
 - Initial state: ``h = 1 - eps cos(xi/2)`` (eq. h0), fluid at rest, ``A = I``.
 """
 
+import dataclasses
 import math
 import os
 import time
@@ -101,6 +102,14 @@ class Scene(eqx.Module, strict=True):
                              "the deformation")
         self.labels = can if polymer_field == "auto" else polymer_field == "labels"
         self.upper = a is None or a > 0
+
+    def structure(self) -> "Scene":
+        """This scene with ``eps = 0``: what its residual depends on (eps enters the initial
+        state only), so scenes of equal structure share compiled code."""
+        out = object.__new__(type(self))
+        for f in dataclasses.fields(self):
+            object.__setattr__(out, f.name, 0.0 if f.name == "eps" else getattr(self, f.name))
+        return out
 
     @property
     def n_polymer(self) -> int:
@@ -180,7 +189,6 @@ def _label_conformation(R, Rx, Re, Zx, Ze, h, hx, eta, *, upper):
 
 
 _PAR_A = ("even", "odd", "even", "even")
-TRACES = [0]
 
 
 def make_residual(scene: Scene):
@@ -214,7 +222,6 @@ def make_residual(scene: Scene):
         return components(T)
 
     def residual(u_dot, u, g, t, material):
-        TRACES[0] += 1  # runs only while JAX traces: counts compilations, not calls
         ur, uz, p, h, A = scene.split(u)  # A: the conformation tensor or the labels
         urt, uzt, _, ht, At = scene.split(u_dot)
         hb = h[:, None]
@@ -330,7 +337,7 @@ def linearise(scene: Scene, u, material):
     ``(K + s M) v = 0``."""
     from . import _banded as bd
 
-    res = _compiled(scene)[0]
+    res = Residual(scene)
     u = jnp.asarray(u)
     g = jnp.zeros((0,), u.dtype)
     zero = jnp.zeros_like(u)
@@ -415,7 +422,8 @@ def thread_state(scene: Scene, u) -> ThreadState:
 class Collapse(eqx.Module, strict=True):
     """A run: ``history`` (dict of arrays, keys ``HISTORY``), ``snapshots`` (times and states
     ``u``), ``status`` (a :class:`RunStatus`: ``STEADY``, ``BREAKUP``, ``COMPLETED`` or
-    ``FAILED``), ``message``, ``wall_time``, the ``scene`` and the final state ``u`` (named fields: :meth:`state`)."""
+    ``FAILED``), ``message``, ``wall_time``, the ``scene`` and the final state ``u`` (named
+    fields: :meth:`state`)."""
 
     history: dict
     snapshot_times: np.ndarray
@@ -432,18 +440,23 @@ class Collapse(eqx.Module, strict=True):
         return thread_state(self.scene, self.u if k is None else self.snapshots[k])
 
 
-_COMPILED: dict = {}
+class Residual(eqx.Module, strict=True):
+    """The residual of a scene (see :func:`make_residual`) as a hashable callable that is
+    equal for scenes of equal :meth:`Scene.structure`: JAX's compile cache then serves every
+    run of that structure, whatever the parameter values and eps."""
+
+    scene: Scene = eqx.field(static=True)
+
+    def __init__(self, scene: Scene):
+        self.scene = scene.structure()
+
+    def __call__(self, u_dot, u, g, t, material):
+        return make_residual(self.scene)(u_dot, u, g, t, material)
 
 
-def _compiled(scene: Scene):
-    """The residual and the jitted diagnostics of a scene, built once per scene so that
-    runs with other parameter values reuse the compiled code."""
-    # eps enters the initial state only
-    key = (scene.grid, scene.polymer, scene.relax, scene.solvent, scene.labels, scene.upper)
-    if key not in _COMPILED:
-        _COMPILED[key] = (make_residual(scene),
-                          eqx.filter_jit(lambda u, m: diagnostics(scene, u, m)))
-    return _COMPILED[key]
+@eqx.filter_jit
+def _diagnostics(scene: Scene, u, material) -> dict:
+    return diagnostics(scene, u, material)
 
 
 def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
@@ -482,7 +495,8 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
         if v is not None:
             check(name, v, lower=0.0, lower_open=True)
     scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=eps, polymer_field=polymer_field)
-    res, diag = _compiled(scene)
+    res = Residual(scene)
+    diag = lambda u, m: _diagnostics(scene.structure(), u, m)  # noqa: E731
     hist = {k: [] for k in HISTORY}
     previous, t0 = None, 0.0
     if resume is not None:
@@ -605,7 +619,7 @@ def collapse_fixed(material: AbstractMaterial, *, eps, n_xi: int, n_eta: int, dt
     codes. Call it under ``jax.jit``/``jax.grad``; ``Scene`` flags come from concrete
     values, so build the material outside the traced function or keep lam/G concrete."""
     scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=0.0)
-    res = _compiled(scene)[0]
+    res = Residual(scene)
     u0 = scene.initial_state(eps)
     ne = scene.grid.n_eta
     ts, us, _, codes = _bdf.integrate_fixed(res, u0, jnp.zeros((0,)), material, t0=0.0,
