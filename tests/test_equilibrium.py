@@ -208,8 +208,9 @@ def test_other_energies_share_the_path():
 
 def test_failed_continuation_keeps_every_converged_state():
     # G = 1e-4 is far below what a 7 x 41 Lagrangian grid resolves: the stretched thread
-    # holds too few xi lines and the mesh folds near G = 0.023
-    res = jv.elastic_equilibrium([0.5, 1e-4], n_xi=41, n_eta=7)
+    # holds too few xi lines and the mesh folds near G = 0.02 (min_step 0.1 gives up after
+    # three halvings instead of nine: the same failure, a third of the attempts)
+    res = jv.elastic_equilibrium([0.5, 1e-4], n_xi=41, n_eta=7, min_step=0.1)
     assert res.status == "failed"
     assert "last converged" in res.message
     last = res.path[-1].G
