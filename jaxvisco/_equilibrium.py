@@ -379,10 +379,12 @@ def _check_elastic(material):
     return Gm
 
 
-def _material_args(material: AbstractMaterial, G) -> _Args:
-    """The residual's arguments for ``material`` rescaled to modulus ``G``."""
+def _material_args(material: AbstractMaterial, G, Gm=None) -> _Args:
+    """The residual's arguments for ``material`` rescaled to modulus ``G`` (``Gm``: the
+    material's shear modulus, if already known)."""
     G = jnp.asarray(G, float)
-    return _Args(material=material, G=G, scale=G / shear_modulus(material),
+    Gm = shear_modulus(material) if Gm is None else Gm
+    return _Args(material=material, G=G, scale=G / Gm,
                  upper=float(material.a) > 0)
 
 
@@ -492,7 +494,7 @@ def elastic_equilibrium(G: float | Sequence[float], *,
             raise TypeError(f"energy must be an AbstractEnergy, got {type(energy).__name__}")
         material = Material(energy=energy)
     material = Material(energy=NeoHookean(1.0)) if material is None else material
-    _check_elastic(material)
+    Gm = _check_elastic(material)
     for name, v in (("max_steps", max_steps),):
         if int(v) != v or v < 1:
             raise ValueError(f"{name} must be a positive integer, got {v}")
@@ -506,7 +508,7 @@ def elastic_equilibrium(G: float | Sequence[float], *,
 
     def attempt(Gv, u0, check_jump=True):
         t0 = time.perf_counter()
-        args = _material_args(material, Gv)
+        args = _material_args(material, Gv, Gm)
         u, code, it, folded, hist = _solve(thread, u0, args, options)
         u, code, it, folded = np.asarray(u), int(code), int(it), bool(folded)
         hist = np.asarray(hist)[:it]
@@ -520,13 +522,12 @@ def elastic_equilibrium(G: float | Sequence[float], *,
 
     path, steps, states = [], [], []
     G_cur = max(float(G_start), targets[0])
-    if guess is None:
-        u0 = _initial_guess(thread)
-    else:
+    u0 = _initial_guess(thread)
+    if guess is not None:
+        shape = u0.shape
         u0 = jnp.asarray(guess.u if isinstance(guess, EquilibriumState) else guess, float)
-        if u0.shape != _initial_guess(thread).shape:
-            raise ValueError(f"guess has shape {u0.shape}; this grid needs "
-                             f"{_initial_guess(thread).shape}")
+        if u0.shape != shape:
+            raise ValueError(f"guess has shape {u0.shape}; this grid needs {shape}")
     u, ok, code, it, hist, why, wall = attempt(G_cur, u0, check_jump=False)
     steps.append(Step(G=G_cur, converged=ok, iterations=it, result=NewtonResult(code),
                       wall_time=wall))
@@ -536,7 +537,7 @@ def elastic_equilibrium(G: float | Sequence[float], *,
         return Continuation(states=[], path=[], steps=steps, status=RunStatus.FAILED,
                             message=msg,
                             wall_time=time.perf_counter() - t_start, thread=thread)
-    st = _state(thread, _material_args(material, G_cur), u, it, hist, wall)
+    st = _state(thread, _material_args(material, G_cur, Gm), u, it, hist, wall)
     path.append(st)
     if any(math.isclose(G_cur, t, rel_tol=1e-12) for t in targets):
         states.append(st)
@@ -567,7 +568,7 @@ def elastic_equilibrium(G: float | Sequence[float], *,
                        f"G = {G_try:g}: {why}); {len(states)} requested state(s) saved")
                 break
             continue
-        st = _state(thread, _material_args(material, G_try), u, it, hist, wall)
+        st = _state(thread, _material_args(material, G_try, Gm), u, it, hist, wall)
         path.append(st)
         G_cur = G_try
         say(f"G = {G_cur:10.5g}  h_min = {st.h_min:.6f}  Newton {it:2d}  {wall:6.2f} s")
