@@ -59,6 +59,10 @@ from ._material import OldroydB as OldroydB
 from ._material import SecondInvariant as SecondInvariant
 from ._material import invariants as invariants
 from ._material import parameter_names as parameter_names
+from ._mixed import MixedScene as MixedScene
+from ._mixed import MixedState as MixedState
+from ._mixed import collapse_mixed as collapse_mixed
+from ._mixed import collapse_mixed_fixed as collapse_mixed_fixed
 from ._status import NewtonResult as NewtonResult
 from ._status import RunStatus as RunStatus
 

@@ -7,9 +7,11 @@ Contract:
 - The domain is ``xi in [0, 2 pi]`` between mirror planes (z = 0 the neck, z = 2 pi the
   bulge) times ``eta in [0, 1]`` on Chebyshev points (eta = 0 the axis, eta = 1 the surface),
   see :mod:`jaxvisco._grid`.
-- A *graph mapping* is ``r = h(xi) eta``, ``z = xi`` (the reference state of the solid with
-  ``h = h0``, eq. h0; the current state of method I with ``h = h(xi, t)``). Its chain rule
-  is ``d/dr = (1/h) d/deta`` and ``d/dz = d/dxi - (eta h_xi / h) d/deta``.
+- A *column mapping* is ``r = r(xi, eta)``, ``z = xi``: its chain rule is
+  ``d/dr = (1/r_eta) d/deta`` and ``d/dz = d/dxi - (r_xi / r_eta) d/deta``. The current state
+  of the mixed method II is one. A *graph mapping* is the special case ``r = h(xi) eta``
+  (the reference state of the solid with ``h = h0``, eq. h0; the current state of method I
+  with ``h = h(xi, t)``).
 - Tensors are 3x3 in (r, z, theta) order; symmetric ones are stored as their components
   ``(rr, rz, zz, tt)``.
 - The pressure of an incompressible scene lives on the interior eta nodes (a polynomial of
@@ -116,20 +118,46 @@ def graph_curvature(h, h_z, h_zz):
     return surface_frame(h, h_z, h_zz, 1.0, 0.0)[2]
 
 
-def graph_gradient(fr, fr_xi, fr_eta, fz_xi, fz_eta, h, h_xi, eta):
+def column_gradient(fr, fr_xi, fr_eta, fz_xi, fz_eta, r, r_xi, r_eta, eta):
     """The gradient ``d f_i / d x_j`` (3x3, (r, z, theta)) of an axisymmetric vector field
-    ``(f_r, f_z)`` from its xi/eta derivatives on the graph mapping ``r = h eta, z = xi``
-    (see the module docstring); the hoop entry ``f_r / r`` takes its limit ``d f_r/dr`` on
-    the axis. With ``f = v`` it is the velocity gradient L, with ``f = x`` on the reference
-    mapping the deformation gradient F, with ``f = X`` (labels) on the current mapping F^-1."""
-    s = eta * h_xi / h
-    frr, frz = fr_eta / h, fr_xi - s * fr_eta
-    fzr, fzz = fz_eta / h, fz_xi - s * fz_eta
+    ``(f_r, f_z)`` from its xi/eta derivatives on a *column mapping* ``r = r(xi, eta)``,
+    ``z = xi`` (mesh lines xi = const stay at fixed z): with ``J = -r_eta`` the chain rule is
+    ``d/dr = (1/r_eta) d/deta`` and ``d/dz = d/dxi - (r_xi/r_eta) d/deta``. The hoop entry
+    ``f_r / r`` takes its limit ``d f_r/dr`` on the axis (``eta = 0``)."""
+    s = r_xi / r_eta
+    frr, frz = fr_eta / r_eta, fr_xi - s * fr_eta
+    fzr, fzz = fz_eta / r_eta, fz_xi - s * fz_eta
     axis = eta <= 0
-    hoop = jnp.where(axis, frr, fr / jnp.where(axis, 1.0, h * eta))
+    hoop = jnp.where(axis, frr, fr / jnp.where(axis, 1.0, r))
     o = jnp.zeros_like(frr)
     return jnp.stack([jnp.stack([frr, frz, o]), jnp.stack([fzr, fzz, o]),
                       jnp.stack([o, o, hoop])])
+
+
+def graph_gradient(fr, fr_xi, fr_eta, fz_xi, fz_eta, h, h_xi, eta):
+    """:func:`column_gradient` on the graph mapping ``r = h(xi) eta`` (``r_xi = eta h_xi``,
+    ``r_eta = h``). With ``f = v`` it is the velocity gradient L, with ``f = x`` on the
+    reference mapping the deformation gradient F, with ``f = X`` (labels) on the current
+    mapping F^-1."""
+    return column_gradient(fr, fr_xi, fr_eta, fz_xi, fz_eta, h * eta, eta * h_xi, h, eta)
+
+
+def deformation_conformation(Finv, *, upper: bool):
+    """The conformation of an elastic (lam = inf, a = +-1) material from ``F^{-1} = grad X``
+    (3x3, (r, z, theta), from :func:`column_gradient` of the labels): ``A = F F^T`` (a = 1,
+    the Finger tensor B of eq. B) or ``A = F^{-T} F^{-1}`` (a = -1)."""
+    if not upper:
+        return Finv.T @ Finv
+    return inverse(Finv) @ inverse(Finv).T
+
+
+def inverse(Finv):
+    """The inverse of an axisymmetric 3x3 tensor (a 2x2 meridional block and the hoop)."""
+    (a, b), (c, d) = Finv[0, :2], Finv[1, :2]
+    det = a * d - b * c
+    o = jnp.zeros_like(a)
+    return jnp.stack([jnp.stack([d / det, -b / det, o]), jnp.stack([-c / det, a / det, o]),
+                      jnp.stack([o, o, 1 / Finv[2, 2]])])
 
 
 def tensor(v):

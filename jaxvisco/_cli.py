@@ -1,5 +1,6 @@
-"""The ``jaxvisco`` command line: ``jaxvisco rheometry`` (demo), ``jaxvisco fit`` and
-``jaxvisco equilibrium`` (the elastic thread)."""
+"""The ``jaxvisco`` command line: ``jaxvisco rheometry`` (demo), ``jaxvisco fit``,
+``jaxvisco equilibrium`` (the elastic thread) and ``jaxvisco collapse`` (its dynamics, method I
+or II)."""
 
 import argparse
 import json
@@ -319,7 +320,8 @@ def _thread_material(args):
 
 
 def cmd_collapse(args) -> int:
-    from ._eulerian import HISTORY, collapse
+    from ._eulerian import collapse
+    from ._mixed import collapse_mixed
     from ._plots import collapse_figures
 
     out = Path(args.out)
@@ -338,13 +340,21 @@ def cmd_collapse(args) -> int:
         material = _thread_material(args)
         if not math.isfinite(args.t_end) or args.t_end <= 0:
             raise CLIError("--t-end must be positive")
+        method = getattr(args, "method", "eulerian")
+        if method == "mixed" and args.polymer_field != "auto":
+            raise CLIError("--polymer-field applies to --method eulerian only (method II "
+                           "carries the map)")
+        if method == "mixed":
+            from ._mixed import MixedScene
+
+            MixedScene(material, n_xi=args.nxi, n_eta=args.neta, eps=args.eps)
     except ValueError as e:
         raise CLIError(str(e)) from None
     out.mkdir(parents=True, exist_ok=True)
     (out / "arguments.json").write_text(json.dumps(
         {k: v for k, v in vars(args).items() if k not in ("func", "resume", "out")}, indent=2))
-    print(f"jaxvisco collapse: {args.model}, Oh = {args.Oh}, G = {args.G}, lam = {args.lam}, "
-          f"eps = {args.eps}, grid {args.neta} x {args.nxi}, dt = {args.dt}, "
+    print(f"jaxvisco collapse ({method}): {args.model}, Oh = {args.Oh}, G = {args.G}, "
+          f"lam = {args.lam}, eps = {args.eps}, grid {args.neta} x {args.nxi}, dt = {args.dt}, "
           f"t_end = {args.t_end}{' (resumed)' if resume else ''}", flush=True)
     width, last = 30, [-1.0]
 
@@ -358,34 +368,40 @@ def cmd_collapse(args) -> int:
               f"|v| = {speed:.1e}", flush=True)
 
     try:
-        run = collapse(material, eps=args.eps, n_xi=args.nxi, n_eta=args.neta, dt=args.dt,
-                       t_end=args.t_end, h_break=args.h_break, rtol=args.rtol,
-                       dt_max=args.dt_max, steady_speed=args.steady_speed,
-                       checkpoint=out / "checkpoint.npz",
-                       checkpoint_every=args.checkpoint_every, resume=resume,
-                       progress=progress, polymer_field=args.polymer_field)
+        kw = dict(eps=args.eps, n_xi=args.nxi, n_eta=args.neta, dt=args.dt,
+                  t_end=args.t_end, h_break=args.h_break, rtol=args.rtol,
+                  dt_max=args.dt_max, steady_speed=args.steady_speed,
+                  checkpoint=out / "checkpoint.npz", checkpoint_every=args.checkpoint_every,
+                  resume=resume, progress=progress)
+        if method == "mixed":
+            run = collapse_mixed(material, **kw)
+        else:
+            run = collapse(material, polymer_field=args.polymer_field, **kw)
     except ValueError as e:
         raise CLIError(str(e)) from None
     H = run.history
-    finite = np.all(np.isfinite(np.column_stack([H[k] for k in HISTORY])), axis=1)
-    np.savetxt(out / "history.csv", np.column_stack([H[k] for k in HISTORY])[finite],
-               delimiter=",", header=",".join(HISTORY), comments="")
+    cols = run.columns
+    finite = np.all(np.isfinite(np.column_stack([H[k] for k in cols])), axis=1)
+    np.savetxt(out / "history.csv", np.column_stack([H[k] for k in cols])[finite],
+               delimiter=",", header=",".join(cols), comments="")
     np.savez(out / "snapshots.npz", t=run.snapshot_times, u=run.snapshots)
     paths = collapse_figures(run, material, out)
-    summary = {"model": args.model, "G": args.G, "Oh": args.Oh, "lam": str(args.lam),
-               "eps": args.eps, "n_xi": args.nxi, "n_eta": args.neta, "dt": args.dt,
+    summary = {"method": method, "model": args.model, "G": args.G, "Oh": args.Oh,
+               "lam": str(args.lam), "eps": args.eps, "n_xi": args.nxi, "n_eta": args.neta,
+               "dt": args.dt,
                "rtol": args.rtol, "t_end": args.t_end, "status": run.status, "reason": run.message,
                "t_final": float(H["t"][-1]), "h_min_final": float(H["h_min"][-1]),
                "steps": int(len(H["t"]) - 1), "rejected_steps": run.rejected,
                "wall_time_s": run.wall_time,
                "volume_drift": float(H["volume"][-1] / H["volume"][0] - 1),
                "unknowns_per_column": run.scene.block,
-               "polymer_field": ("labels" if run.scene.labels else
+               "polymer_field": ("map" if method == "mixed" else
+                                 "labels" if run.scene.labels else
                                  "conformation" if run.scene.polymer else "none")}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(f"  {run.status}: {run.message}; wrote {out}/history.csv, summary.json, "
           f"snapshots.npz, checkpoint.npz, {', '.join(p.name for p in paths)}")
-    return 0 if run.status in ("steady", "breakup", "completed") else 3
+    return 0 if run.status in ("steady", "breakup", "completed", "singular-map") else 3
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -431,7 +447,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", default="results/equilibrium", help="output folder")
     e.set_defaults(func=cmd_equilibrium)
 
-    c = sub.add_parser("collapse", help="Eulerian dynamics of the capillary thread (method I)")
+    c = sub.add_parser("collapse", help="dynamics of the capillary thread: Eulerian (method I) "
+                                        "or mixed Euler-Lagrange (method II)")
+    c.add_argument("--method", default="eulerian", choices=("eulerian", "mixed"),
+                   help="eulerian: method I (any model, finite lam); mixed: method II, the "
+                        "Lagrangian map (lam = inf or newtonian; works at --Oh 0)")
     c.add_argument("--model", default="oldroyd-b", help=", ".join(THREAD_MODELS))
     c.add_argument("--G", type=float, default=0.0119, help="modulus mu R0/gamma")
     c.add_argument("--Oh", type=float, default=0.79, help="solvent Ohnesorge number")

@@ -27,8 +27,6 @@ Contract:
 
 import dataclasses
 import math
-import os
-import time
 
 import equinox as eqx
 import jax
@@ -40,6 +38,7 @@ from . import _grid as gr
 from ._axisym import (
     Thread,
     components,
+    deformation_conformation,
     graph_curvature,
     graph_gradient,
     interior_matrices,
@@ -50,8 +49,10 @@ from ._axisym import (
 from ._config import ensure_x64
 from ._kinematics import slip_velocity_gradient
 from ._material import AbstractMaterial, Newtonian
-from ._status import RunStatus
+from ._threadrun import HISTORY, Collapse, drive, pinch_text
 from ._validate import _concrete, check
+
+__all__ = ["HISTORY", "Collapse", "Scene", "collapse", "collapse_fixed"]
 
 
 class Scene(eqx.Module, strict=True):
@@ -102,6 +103,10 @@ class Scene(eqx.Module, strict=True):
                              "the deformation")
         self.labels = can if polymer_field == "auto" else polymer_field == "labels"
         self.upper = a is None or a > 0
+
+    def state(self, u) -> "ThreadState":
+        """The named fields of a state ``u`` (see :class:`ThreadState`)."""
+        return thread_state(self, u)
 
     def structure(self) -> "Scene":
         """This scene with ``eps = 0``: what its residual depends on (eps enters the initial
@@ -174,18 +179,11 @@ class Scene(eqx.Module, strict=True):
 
 
 def _label_conformation(R, Rx, Re, Zx, Ze, h, hx, eta, *, upper):
-    """``A`` (3x3, (r, z, theta)) from the labels: ``F^{-1} = grad X`` with
-    ``[[R_r, R_z, 0], [Z_r, Z_z, 0], [0, 0, R/r]]`` (``R/r -> R_r`` on the axis) on the mapping
-    ``r = h eta``, ``z = xi``; ``A = F F^T`` (a = 1) or ``F^{-T} F^{-1}`` (a = -1)."""
+    """``A`` (3x3, (r, z, theta)) from the labels: ``F^{-1} = grad X`` on the mapping
+    ``r = h eta``, ``z = xi`` (``R/r -> R_r`` on the axis), then
+    :func:`jaxvisco._axisym.deformation_conformation`."""
     Gi = graph_gradient(R, Rx, Re, Zx, Ze, h, hx, eta)
-    if not upper:
-        return Gi.T @ Gi
-    (Rr, Rz), (Zr, Zz) = Gi[0, :2], Gi[1, :2]
-    det = Rr * Zz - Rz * Zr
-    o = jnp.zeros_like(R)
-    F = jnp.stack([jnp.stack([Zz / det, -Rz / det, o]), jnp.stack([-Zr / det, Rr / det, o]),
-                   jnp.stack([o, o, 1 / Gi[2, 2]])])
-    return F @ F.T
+    return deformation_conformation(Gi, upper=upper)
 
 
 _PAR_A = ("even", "odd", "even", "even")
@@ -386,11 +384,6 @@ def diagnostics(scene: Scene, u, material) -> dict:
     return out
 
 
-HISTORY = ("t", "h_min", "h_neck", "h_bulge", "volume", "kinetic", "elastic", "surface",
-           "viscous_dissipation", "polymer_dissipation", "max_speed", "newton_iterations",
-           "factorizations", "dt")
-
-
 class ThreadState(eqx.Module, strict=True):
     """One state of a thread scene with named fields, from :meth:`Collapse.state`.
 
@@ -417,27 +410,6 @@ def thread_state(scene: Scene, u) -> ThreadState:
     XI, ETA = scene.grid.mesh()
     return ThreadState(h=h, u_r=ur, u_z=uz, p=p, A=None if A is None else np.asarray(A),
                        labels=P if scene.labels else None, r=h[:, None] * ETA, z=XI)
-
-
-class Collapse(eqx.Module, strict=True):
-    """A run: ``history`` (dict of arrays, keys ``HISTORY``), ``snapshots`` (times and states
-    ``u``), ``status`` (a :class:`RunStatus`: ``STEADY``, ``BREAKUP``, ``COMPLETED`` or
-    ``FAILED``), ``message``, ``wall_time``, the ``scene`` and the final state ``u`` (named
-    fields: :meth:`state`)."""
-
-    history: dict
-    snapshot_times: np.ndarray
-    snapshots: np.ndarray
-    status: RunStatus
-    message: str
-    wall_time: float
-    scene: Scene
-    u: np.ndarray
-    rejected: int
-
-    def state(self, k: int | None = None) -> ThreadState:
-        """The final state, or snapshot ``k``, with named fields."""
-        return thread_state(self.scene, self.u if k is None else self.snapshots[k])
 
 
 class Residual(eqx.Module, strict=True):
@@ -495,112 +467,29 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
         if v is not None:
             check(name, v, lower=0.0, lower_open=True)
     scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=eps, polymer_field=polymer_field)
-    res = Residual(scene)
-    diag = lambda u, m: _diagnostics(scene.structure(), u, m)  # noqa: E731
-    hist = {k: [] for k in HISTORY}
-    previous, t0 = None, 0.0
-    if resume is not None:
-        ck = np.load(resume)
-        if tuple(ck["u"].shape) != (scene.grid.n_xi, scene.block):
-            raise ValueError(f"checkpoint {resume} is for another grid or scene "
-                             f"(state {ck['u'].shape}, expected {(scene.grid.n_xi, scene.block)})")
-        u_init = jnp.asarray(ck["u"])
-        t0 = float(ck["t"])
-        previous = (ck["u_prev"], float(ck["dt_prev"])) if float(ck["dt_prev"]) > 0 else None
-        for k in HISTORY:
-            # checkpoints from before a history column existed: NaN for that column
-            hist[k] = list(ck["history_" + k]) if "history_" + k in ck else \
-                [float("nan")] * len(ck["history_t"])
-        snaps_t, snaps = list(ck["snapshot_times"]), list(ck["snapshots"])
-    else:
-        u_init = scene.initial_state()
-        snaps_t, snaps = [t0], [np.asarray(u_init)]
-    state = {"t": t0, "u": np.asarray(u_init), "u_prev": None if previous is None else
-             np.asarray(previous[0]), "dt_prev": 0.0 if previous is None else previous[1],
-             "steps": 0, "saved": time.perf_counter()}
-
-    def record(t, u, it, nf, dtv):
-        dg = {k: float(v) for k, v in diag(u, material).items()}
-        extra = {"t": t, "newton_iterations": it, "factorizations": nf, "dt": dtv}
-        for k in HISTORY:
-            hist[k].append(extra.get(k, dg.get(k)))
-        return dg
-
-    def save():
-        if checkpoint is None:
-            return
-        extra = {"history_" + k: np.asarray(v, float) for k, v in hist.items()}
-        up = state["u_prev"] if state["u_prev"] is not None else state["u"]
-        tmp = str(checkpoint) + ".tmp.npz"
-        np.savez(tmp, t=state["t"], u=state["u"], u_prev=up, dt_prev=state["dt_prev"],
-                 snapshot_times=np.asarray(snaps_t), snapshots=np.stack(snaps), **extra)
-        os.replace(tmp, checkpoint)
-        state["saved"] = time.perf_counter()
-
-    if resume is None:
-        record(t0, u_init, 0, 0, 0.0)
-
-    def on_step(t, u, g, it, nf):
-        t = float(t)
-        state["u_prev"], state["u"] = state["u"], np.asarray(u)
-        state["dt_prev"], state["t"] = t - state["t"], t
-        state["steps"] += 1
-        dg = record(t, u, it, nf, state["dt_prev"])
-        if state["steps"] % snapshot_every == 0:
-            snaps_t.append(t)
-            snaps.append(np.asarray(u))
-        if progress is not None:
-            progress(t, dg["h_min"], state["dt_prev"], it, dg["max_speed"])
-        if checkpoint is not None and time.perf_counter() - state["saved"] > checkpoint_every:
-            save()
-
-    def breakup(t, u, g):
-        return hist["h_min"][-1] < h_break
-
-    def steady(t, u, g):
-        return len(hist["max_speed"]) > 10 and hist["max_speed"][-1] < steady_speed and \
-            max(hist["max_speed"]) > 100 * steady_speed
-
-    t_start = time.perf_counter()
-    # chord Newton inside a step, starting from the last step's factors; no implicit-function
-    # step (collapse is not differentiated)
-    newton = {"chord": True, "implicit": False, **(newton or {})}
-    run = _bdf.integrate(res, u_init, jnp.zeros((0,)), material, t0=t0, t_end=t_end,
-                         dt0=dt, dt_min=dt * 1e-3 if dt_min is None else dt_min,
-                         dt_max=dt_max, rtol=rtol, atol=atol,
-                         events=(breakup, steady), newton=newton, on_step=on_step,
-                         reuse_factors=reuse_factors,
-                         previous=previous)
-    status, message = run.status, run.message
-    if status == RunStatus.EVENT:
-        status = (RunStatus.BREAKUP, RunStatus.STEADY)[run.event]
-        message = (f"h_min < {h_break} at t = {run.t[-1]:.6g}" if status == RunStatus.BREAKUP
-                   else f"max speed < {steady_speed} at t = {run.t[-1]:.6g}")
-    if status == RunStatus.FAILED:
-        message = f"{message}; {_diagnosis(scene, np.asarray(run.u[-1]), material, hist)}"
-    if snaps_t[-1] != float(run.t[-1]):
-        snaps_t.append(float(run.t[-1]))
-        snaps.append(np.asarray(run.u[-1]))
-    save()
-    return Collapse(history={k: np.asarray(v, float) for k, v in hist.items()},
-                    snapshot_times=np.asarray(snaps_t), snapshots=np.stack(snaps),
-                    status=status, message=message, wall_time=time.perf_counter() - t_start,
-                    scene=scene, u=np.asarray(run.u[-1]), rejected=run.rejected)
+    check("snapshot_every", snapshot_every, lower=1)
+    structure = scene.structure()
+    return drive(Residual(scene), scene.initial_state(), material,
+                 diagnostics=lambda u, m: _diagnostics(structure, u, m),
+                 describe=lambda u, hist: _diagnosis(scene, u, material, hist),
+                 block=scene.block, dt=dt, t_end=t_end, dt_min=dt_min, dt_max=dt_max,
+                 rtol=rtol, atol=atol, h_break=h_break, steady_speed=steady_speed,
+                 snapshot_every=snapshot_every, newton=newton, reuse_factors=reuse_factors,
+                 checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume,
+                 progress=progress, scene=scene)
 
 
 def _diagnosis(scene: Scene, u, material, hist) -> str:
     """What the last good state looked like when a run failed: how thin and how fast the
     thread was getting, where the largest speed and polymer stress sit."""
-    t, h = np.asarray(hist["t"]), np.asarray(hist["h_min"])
-    k = max(0, len(t) - 6)
-    rate = (h[-1] - h[k]) / (t[-1] - t[k]) if t[-1] > t[k] else 0.0
+    text, rate = pinch_text(hist)
+    h = np.asarray(hist["h_min"])
     ur, uz, _, hs, A = scene.split(jnp.asarray(u))
     xi = scene.grid.xi
     speed = np.asarray(jnp.sqrt(ur**2 + uz**2))
     i = np.unravel_index(np.argmax(speed), speed.shape)[0]
-    parts = [f"last good state at t = {t[-1]:.6g}: h_min = {h[-1]:.4g} at z = "
-             f"{xi[int(np.argmin(np.asarray(hs)))]:.3g}, changing at {rate:.3g} per unit "
-             f"time; largest speed {speed.max():.3g} at z = {xi[i]:.3g}"]
+    parts = [f"{text} at z = {xi[int(np.argmin(np.asarray(hs)))]:.3g}, changing at "
+             f"{rate:.3g} per unit time; largest speed {speed.max():.3g} at z = {xi[i]:.3g}"]
     if A is not None:
         S = np.abs(polymer_stress(scene, u, material))
         j = np.unravel_index(np.argmax(S), S.shape)[0]

@@ -4,7 +4,7 @@ elastic equilibrium, Figs. 3a-e for a collapse run. matplotlib is imported on fi
 import jax.numpy as jnp
 import numpy as np
 
-from . import _eulerian as eu
+from ._axisym import components, tensor
 
 
 def equilibrium_figure(result, path, *, every: int | None = None) -> None:
@@ -59,11 +59,9 @@ def collapse_figures(run, material, out) -> list:
     fig.savefig(paths[0], dpi=120)
     plt.close(fig)
     if run.scene.polymer:
-        grid = run.scene.grid
-        h = run.scene.split(jnp.asarray(run.u))[3]
-        Zm = np.broadcast_to(grid.xi[:, None], (grid.n_xi, grid.n_eta))
-        Rm = np.asarray(h)[:, None] * grid.eta[None, :]
-        S = eu.polymer_stress(run.scene, run.u, material)
+        st = run.state()
+        Zm, Rm = np.asarray(st.z), np.asarray(st.r)
+        S = np.asarray(components(material.stress(tensor(jnp.asarray(st.A)))))
         fig, axes = plt.subplots(4, 1, figsize=(7, 8), sharex=True)
         for ax, c, name in zip(axes, (2, 1, 0, 3), ("zz", "zr", "rr", "thetatheta")):
             m = ax.pcolormesh(Zm, Rm, S[..., c], shading="gouraud", cmap="viridis")

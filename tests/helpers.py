@@ -11,10 +11,16 @@ def deviatoric(S):
     return S - np.trace(S, axis1=-2, axis2=-1)[..., None, None] * np.eye(3) / 3
 
 
-def linear_growth_rate(k: float, Oh: float) -> float:
+def linear_growth_rate(k: float, Oh: float, G: float = 0.0) -> float:
     """Growth rate omega of a mode exp(omega t + i k z) of a viscous cylinder in vacuum
     (Rayleigh, Chandrasekhar; design brief, section 3): the positive real root of det M = 0,
-    bracketed by 0 and the inviscid rate."""
+    bracketed by 0 and the inviscid rate.
+
+    With a modulus ``G`` (an elastic solid, lam = inf, undeformed at t = 0) the linearised
+    stress is ``Oh (grad v + grad v^T) + G (grad u + grad u^T)`` with ``v = omega u`` for the
+    mode: the same problem with the viscosity ``Oh + G / omega`` (the Kelvin-Voigt
+    correspondence), so the same determinant with that viscosity; ``Oh = 0`` is the
+    inviscid elastic solid, ``l^2 = k^2 + omega^2 / G``."""
     import math
 
     from scipy.optimize import brentq
@@ -23,12 +29,17 @@ def linear_growth_rate(k: float, Oh: float) -> float:
     x = k
 
     def det(w):
-        l = math.sqrt(x**2 + w / Oh)
+        nu = Oh + G / w
+        l = math.sqrt(x**2 + w / nu)
         M = np.array([[x * iv(1, x), iv(1, l), -w],
                       [2 * x**2 * iv(1, x), (x**2 + l**2) / x * iv(1, l), 0.0],
-                      [w * iv(0, x) + 2 * Oh * x**2 * ivp(1, x), 2 * Oh * l * ivp(1, l),
+                      [w * iv(0, x) + 2 * nu * x**2 * ivp(1, x), 2 * nu * l * ivp(1, l),
                        -(1 - x**2)]])
         return np.linalg.det(M)
 
     w_inv = math.sqrt(x * iv(1, x) * (1 - x**2) / iv(0, x))
-    return brentq(det, 1e-8, w_inv)
+    # G > 0: det -> sign of the static (w -> 0) limit; scan for the first sign change
+    ws = np.linspace(1e-6, w_inv, 2001)
+    d = np.array([det(w) for w in ws])
+    i = int(np.flatnonzero(np.diff(np.sign(d)))[0])
+    return brentq(det, ws[i], ws[i + 1])
