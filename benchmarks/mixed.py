@@ -63,12 +63,13 @@ def summary(r, every=1):
 
 
 def difference(a, b):
-    """Largest |h_min| difference on the common accepted times (both fixed-step)."""
+    """Largest |h_min| difference up to the earlier of the two final times (b interpolated
+    linearly onto a's accepted times where their steps differ, after rejections)."""
     ta, tb = a.history["t"], b.history["t"]
-    n = min(len(ta), len(tb))
-    assert np.allclose(ta[:n], tb[:n])
-    return float(np.max(np.abs(a.history["h_min"][:n] - b.history["h_min"][:n]))), \
-        float(ta[n - 1])
+    t1 = min(ta[-1], tb[-1])
+    s = ta <= t1
+    hb = np.interp(ta[s], tb, b.history["h_min"])
+    return float(np.max(np.abs(a.history["h_min"][s] - hb))), float(t1)
 
 
 def pinch_slope(r, Oh, window=(0.03, 0.08)):
@@ -84,7 +85,8 @@ def main():
     p = argparse.ArgumentParser()
     p.add_argument("--parts", nargs="+", default=["steps", "fig8", "solid", "convergence"])
     p.add_argument("--grids", nargs="+", default=["11x301", "11x801"])
-    p.add_argument("--fig8-grid", default="9x201")
+    p.add_argument("--fig8-grid", default="9x201", help="grid of the Newtonian pinch and solid")
+    p.add_argument("--fig3-grid", default="9x101", help="grid of the Fig. 3 scene to steady")
     p.add_argument("--out", default="benchmarks/results/mixed.json")
     args = p.parse_args()
     out = {"machine": platform.platform(), "processor": platform.processor(), "scene": FIG3}
@@ -103,10 +105,11 @@ def main():
     ne, nx = (int(v) for v in args.fig8_grid.split("x"))
     if "fig8" in args.parts:
         out["fig8"] = {"grid": args.fig8_grid}
-        kw = dict(eps=FIG3["eps"], n_xi=nx, n_eta=ne, dt=0.1, t_end=300.0)
+        ne3, nx3 = (int(v) for v in args.fig3_grid.split("x"))
+        kw = dict(eps=FIG3["eps"], n_xi=nx3, n_eta=ne3, dt=0.1, t_end=200.0)
         a, b = run("mixed", fig3, **kw), run("eulerian", fig3, **kw)
         d, t_common = difference(a, b)
-        out["fig8"]["fig3_scene"] = {"dt": 0.1, "mixed": summary(a, 10),
+        out["fig8"]["fig3_scene"] = {"dt": 0.1, "grid": args.fig3_grid, "mixed": summary(a, 10),
                                      "eulerian": summary(b, 10),
                                      "max_h_min_difference": d, "compared_to_t": t_common}
         print("fig3 scene:", a.status, a.message, "|", b.status, b.message, "diff", d)
@@ -126,11 +129,11 @@ def main():
               out["fig8"]["newtonian"]["pinch_slope_gamma_over_eta_eulerian"])
 
     if "solid" in args.parts:
-        kw = dict(eps=FIG3["eps"], n_xi=nx, n_eta=ne, dt=0.01, t_end=40.0)
+        kw = dict(eps=FIG3["eps"], n_xi=nx, n_eta=ne, dt=0.02, t_end=40.0)
         a = run("mixed", solid, **kw)
         H = a.history
         E = H["kinetic"] + H["elastic"] + H["surface"]
-        res = {"grid": args.fig8_grid, "dt": 0.01, "mixed": summary(a, 20),
+        res = {"grid": args.fig8_grid, "dt": 0.02, "mixed": summary(a, 20),
                "energy_drift_max": float(np.max(np.abs(E - E[0]))),
                "energy_initial": float(E[0]),
                "z_of_h_min_final": float(np.asarray(a.state().z)[np.argmin(a.state().h), 0]),
