@@ -32,3 +32,14 @@ def write_json(out: dict, path) -> None:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_text(json.dumps(out, indent=1))
     print("wrote", path)
+
+
+def merge_json(out: dict, path) -> None:
+    """Write ``out`` into the JSON at ``path``, keeping the parts of an existing file that
+    ``out`` does not replace (so that parts of a benchmark can be rerun one at a time)."""
+    try:
+        old = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        old = {}
+    old.update(out)
+    write_json(old, path)

@@ -20,13 +20,12 @@ Results are printed and saved as JSON; compare two runs as ratios on the same ma
 """
 
 import argparse
-import json
 import platform
 import statistics
 import time
 
 import numpy as np
-from _common import peak_gib, write_json
+from _common import merge_json, peak_gib
 
 import jaxvisco as jv
 from jaxvisco import _axisym as ax
@@ -160,12 +159,7 @@ def main():
                   f"{rec['null_vector_field']} at column {rec['null_vector_column']}",
                   flush=True)
 
-    try:
-        with open(args.out) as f:
-            old = json.load(f)
-    except (OSError, ValueError):
-        old = {}
-    write_json({**old, **out}, args.out)
+    merge_json(out, args.out)
 
 
 if __name__ == "__main__":

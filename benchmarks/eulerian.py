@@ -25,13 +25,12 @@ Printed and saved as JSON; compare two runs as ratios on the same machine.
 """
 
 import argparse
-import json
 import platform
 import time
 
 import jax
 import numpy as np
-from _common import peak_gib, write_json
+from _common import merge_json, peak_gib
 
 import jaxvisco as jv
 from jaxvisco import _eulerian as eu
@@ -156,14 +155,7 @@ def main():
     if "extremes" in args.parts:
         out["extremes"] = extremes()
 
-    # merge into an existing file so that parts can be rerun one at a time
-    try:
-        with open(args.out) as f:
-            old = json.load(f)
-    except (OSError, ValueError):
-        old = {}
-    old.update(out)
-    write_json(old, args.out)
+    merge_json(out, args.out)
 
 
 def _h_at(run, times):

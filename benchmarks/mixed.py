@@ -24,7 +24,7 @@ import platform
 import time
 
 import numpy as np
-from _common import peak_gib, write_json
+from _common import merge_json, peak_gib
 
 import jaxvisco as jv
 
@@ -176,14 +176,7 @@ def main():
                 "observed_order_energy": float(np.log2(abs(ratio(e)))) if name != "eta" else None,
                 "error_estimate_finest_h_min": float(abs(h[1] - h[2]))}
 
-    # merge into an existing file so that parts can be rerun one at a time
-    try:
-        with open(args.out) as f:
-            old = json.load(f)
-    except (OSError, ValueError):
-        old = {}
-    old.update(out)
-    write_json(old, args.out)
+    merge_json(out, args.out)
 
 
 if __name__ == "__main__":

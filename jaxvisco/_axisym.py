@@ -20,6 +20,7 @@ Contract:
   so it would be invisible to every equation).
 """
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -110,6 +111,24 @@ class Thread(eqx.Module, strict=True):
         """``(R, Z)`` of shape (n_xi, n_eta)."""
         XI, ETA = self.grid.mesh()
         return self.h0()[0][:, None] * ETA, XI
+
+
+def scene_structure(scene):
+    """A copy of a thread scene (a frozen Module with an ``eps`` field) with ``eps = 0``:
+    scenes that differ only in eps then compare equal and share compiled code."""
+    out = object.__new__(type(scene))
+    for f in dataclasses.fields(scene):
+        object.__setattr__(out, f.name, 0.0 if f.name == "eps" else getattr(scene, f.name))
+    return out
+
+
+def volume_integral(f, r, r_eta, grid: gr.Grid):
+    """``int f dV`` over the thread on a column mapping, ``dV = 2 pi r r_eta deta dxi``
+    (FD4 weights in xi, Clenshaw-Curtis in eta); ``r = h eta``, ``r_eta = h`` on a graph
+    mapping."""
+    wx = jnp.asarray(gr.xi_weights(grid))
+    wc = jnp.asarray(gr.clenshaw_curtis_weights(grid.n_eta))
+    return jnp.einsum("i,j,ij->", wx, wc, f * 2 * jnp.pi * r * r_eta)
 
 
 def graph_curvature(h, h_z, h_zz):

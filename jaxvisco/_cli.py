@@ -321,7 +321,7 @@ def _thread_material(args):
 
 def cmd_collapse(args) -> int:
     from ._eulerian import collapse
-    from ._mixed import collapse_mixed
+    from ._mixed import MixedScene, collapse_mixed
     from ._plots import collapse_figures
 
     out = Path(args.out)
@@ -340,13 +340,11 @@ def cmd_collapse(args) -> int:
         material = _thread_material(args)
         if not math.isfinite(args.t_end) or args.t_end <= 0:
             raise CLIError("--t-end must be positive")
-        method = getattr(args, "method", "eulerian")
+        method = args.method
         if method == "mixed" and args.polymer_field != "auto":
             raise CLIError("--polymer-field applies to --method eulerian only (method II "
                            "carries the map)")
-        if method == "mixed":
-            from ._mixed import MixedScene
-
+        if method == "mixed":  # its own checks (lam = inf, a = +-1) before any output
             MixedScene(material, n_xi=args.nxi, n_eta=args.neta, eps=args.eps)
     except ValueError as e:
         raise CLIError(str(e)) from None

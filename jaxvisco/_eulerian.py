@@ -25,7 +25,6 @@ Contract:
 - Initial state: ``h = 1 - eps cos(xi/2)`` (eq. h0), fluid at rest, ``A = I``.
 """
 
-import dataclasses
 import math
 
 import equinox as eqx
@@ -42,14 +41,16 @@ from ._axisym import (
     graph_curvature,
     graph_gradient,
     interior_matrices,
+    scene_structure,
     surface_frame,
     tensor,
     traction_balance,
+    volume_integral,
 )
 from ._config import ensure_x64
 from ._kinematics import slip_velocity_gradient
 from ._material import AbstractMaterial, Newtonian
-from ._threadrun import HISTORY, Collapse, drive, pinch_text
+from ._threadrun import HISTORY, Collapse, SceneResidual, drive, pinch_text
 from ._validate import _concrete, check
 
 __all__ = ["HISTORY", "Collapse", "Scene", "collapse", "collapse_fixed"]
@@ -111,10 +112,7 @@ class Scene(eqx.Module, strict=True):
     def structure(self) -> "Scene":
         """This scene with ``eps = 0``: what its residual depends on (eps enters the initial
         state only), so scenes of equal structure share compiled code."""
-        out = object.__new__(type(self))
-        for f in dataclasses.fields(self):
-            object.__setattr__(out, f.name, 0.0 if f.name == "eps" else getattr(self, f.name))
-        return out
+        return scene_structure(self)
 
     @property
     def n_polymer(self) -> int:
@@ -357,8 +355,7 @@ def diagnostics(scene: Scene, u, material) -> dict:
     hb = h[:, None]
     hx = gr.d_xi(h, grid, parity="even")
     wx = jnp.asarray(gr.xi_weights(grid))
-    wc = jnp.asarray(gr.clenshaw_curtis_weights(grid.n_eta))
-    dV = lambda f: jnp.einsum("i,j,ij->", wx, wc, f * 2 * jnp.pi * hb**2 * eta)
+    dV = lambda f: volume_integral(f, hb * eta, hb, grid)  # noqa: E731
     ur_x, uz_x = gr.d_xi(ur, grid, parity="even"), gr.d_xi(uz, grid, parity="odd")
     ur_e, uz_e = gr.d_eta(ur, grid), gr.d_eta(uz, grid)
     nx, ne = ur.shape
@@ -412,18 +409,10 @@ def thread_state(scene: Scene, u) -> ThreadState:
                        labels=P if scene.labels else None, r=h[:, None] * ETA, z=XI)
 
 
-class Residual(eqx.Module, strict=True):
-    """The residual of a scene (see :func:`make_residual`) as a hashable callable that is
-    equal for scenes of equal :meth:`Scene.structure`: JAX's compile cache then serves every
-    run of that structure, whatever the parameter values and eps."""
-
-    scene: Scene = eqx.field(static=True)
-
-    def __init__(self, scene: Scene):
-        self.scene = scene.structure()
-
-    def __call__(self, u_dot, u, g, t, material):
-        return make_residual(self.scene)(u_dot, u, g, t, material)
+def Residual(scene: Scene) -> SceneResidual:
+    """The residual of a scene (see :func:`make_residual`) as a hashable callable, equal for
+    scenes of equal :meth:`Scene.structure`."""
+    return SceneResidual(scene, make_residual)
 
 
 @eqx.filter_jit

@@ -41,7 +41,6 @@ Contract:
   the material (the paper's remark); it is not built here.
 """
 
-import dataclasses
 import math
 
 import equinox as eqx
@@ -59,13 +58,15 @@ from ._axisym import (
     graph_curvature,
     interior_matrices,
     inverse,
+    scene_structure,
     surface_frame,
     traction_balance,
+    volume_integral,
 )
 from ._config import ensure_x64
 from ._material import AbstractMaterial, Newtonian
 from ._status import RunStatus
-from ._threadrun import HISTORY, Collapse, drive, pinch_text
+from ._threadrun import HISTORY, Collapse, SceneResidual, drive, pinch_text
 from ._validate import _concrete, check
 
 MESH_COLUMNS = ("mesh_jacobian_min", "reference_jacobian_min", "mesh_skew_max")
@@ -112,10 +113,7 @@ class MixedScene(eqx.Module, strict=True):
 
     def structure(self) -> "MixedScene":
         """This scene with ``eps = 0`` (eps is a residual parameter here, see the module)."""
-        out = object.__new__(type(self))
-        for f in dataclasses.fields(self):
-            object.__setattr__(out, f.name, 0.0 if f.name == "eps" else getattr(self, f.name))
-        return out
+        return scene_structure(self)
 
     @property
     def block(self) -> int:
@@ -181,10 +179,10 @@ def _fields(scene: MixedScene, u, eps):
     return d
 
 
-def _inverse_gradient(d, eta, sl=slice(None)):
-    """``F^{-1} = grad_x X`` at every node of ``sl`` (shape (..., 3, 3))."""
-    g = [d[k][:, sl] for k in ("R", "R_x", "R_e", "Z_x", "Z_e", "r", "r_x", "r_e")]
-    e = jnp.broadcast_to(eta[:, sl], g[0].shape)
+def _inverse_gradient(d, eta):
+    """``F^{-1} = grad_x X`` at every node (shape (n_xi, n_eta, 3, 3))."""
+    g = [d[k] for k in ("R", "R_x", "R_e", "Z_x", "Z_e", "r", "r_x", "r_e")]
+    e = jnp.broadcast_to(eta, g[0].shape)
     return jax.vmap(jax.vmap(lambda *q: column_gradient(*q)))(*g, e)
 
 
@@ -238,7 +236,8 @@ def make_residual(scene: MixedScene):
         p_x, p_e = gr.d_xi(p, grid, parity="even"), p @ Dp.T
 
         # ---- eq. velocity at every node: v = x_n,t - F . X_n,t
-        F = jax.vmap(jax.vmap(inverse))(_inverse_gradient(d, eta))
+        Finv = _inverse_gradient(d, eta)
+        F = jax.vmap(jax.vmap(inverse))(Finv)
         Rt = h0_of(Z, eps)[1] * eta * Zt
         rel_r = rt - (F[..., 0, 0] * Rt + F[..., 0, 1] * Zt) - vr
         rel_z = -(F[..., 1, 0] * Rt + F[..., 1, 1] * Zt) - vz
@@ -267,9 +266,8 @@ def make_residual(scene: MixedScene):
         grad = lambda f: wr * dI[f + "_e"] / reI + wz * (dI[f + "_x"] - sI * dI[f + "_e"])
         mom_r = vrt[:, I] + grad("vr") - div_r
         mom_z = vzt[:, I] + grad("vz") - div_z
-        Finv_I = _inverse_gradient(d, eta, I)
-        det = (Finv_I[..., 0, 0] * Finv_I[..., 1, 1] - Finv_I[..., 0, 1] * Finv_I[..., 1, 0]) \
-            * Finv_I[..., 2, 2]
+        Fi = Finv[:, I]
+        det = (Fi[..., 0, 0] * Fi[..., 1, 1] - Fi[..., 0, 1] * Fi[..., 1, 0]) * Fi[..., 2, 2]
         cont = 1.0 / det - 1.0
 
         # ---- surface: stress balance with kappa of h(xi) = r_n(xi, 1) (eq. kappa)
@@ -292,17 +290,10 @@ def make_residual(scene: MixedScene):
     return residual
 
 
-class Residual(eqx.Module, strict=True):
+def Residual(scene: MixedScene) -> SceneResidual:
     """The method II residual of a scene as a hashable callable, equal for scenes of equal
     :meth:`MixedScene.structure` (one compiled step serves them all)."""
-
-    scene: MixedScene = eqx.field(static=True)
-
-    def __init__(self, scene: MixedScene):
-        self.scene = scene.structure()
-
-    def __call__(self, u_dot, u, g, t, args):
-        return make_residual(self.scene)(u_dot, u, g, t, args)
+    return SceneResidual(scene, make_residual)
 
 
 # --------------------------------------------------------------------------- diagnostics
@@ -319,8 +310,7 @@ def diagnostics(scene: MixedScene, u, args) -> dict:
     d = _fields(scene, u, eps)
     eta = jnp.asarray(grid.eta)[None, :]
     wx = jnp.asarray(gr.xi_weights(grid))
-    wc = jnp.asarray(gr.clenshaw_curtis_weights(grid.n_eta))
-    dV = lambda f: jnp.einsum("i,j,ij->", wx, wc, f * 2 * jnp.pi * d["r"] * d["r_e"])
+    dV = lambda f: volume_integral(f, d["r"], d["r_e"], grid)  # noqa: E731
     nx, ne = d["r"].shape
     e = jnp.broadcast_to(eta, (nx, ne))
     L = jax.vmap(jax.vmap(column_gradient))(d["vr"], d["vr_x"], d["vr_e"], d["vz_x"],

@@ -25,6 +25,23 @@ HISTORY = ("t", "h_min", "h_neck", "h_bulge", "volume", "kinetic", "elastic", "s
            "factorizations", "dt")
 
 
+class SceneResidual(eqx.Module, strict=True):
+    """A method's residual ``build(scene)(u_dot, u, g, t, args)`` as a hashable callable,
+    equal for scenes of equal structure (eps set to 0, see
+    :func:`jaxvisco._axisym.scene_structure`): JAX's compile cache then serves every run of
+    that structure, whatever the parameter values and eps."""
+
+    scene: eqx.Module = eqx.field(static=True)
+    build: object = eqx.field(static=True)
+
+    def __init__(self, scene, build):
+        self.scene = scene.structure()
+        self.build = build
+
+    def __call__(self, u_dot, u, g, t, args):
+        return self.build(self.scene)(u_dot, u, g, t, args)
+
+
 class Collapse(eqx.Module, strict=True):
     """A run: ``history`` (dict of arrays, keys ``columns``), ``snapshots`` (times and states
     ``u``), ``status`` (a :class:`RunStatus`: ``STEADY``, ``BREAKUP``, ``COMPLETED``,

@@ -127,18 +127,24 @@ def test_elastic_solid_conserves_energy_to_second_order_in_dt():
     assert abs(drift[-1]) < 1e-3 * 39.48  # E(0) = 39.48: a relative drift below 1e-3
 
 
+def _h_neck_after(n_xi, n_eta, n_steps):
+    """h at the neck after ``n_steps`` method II steps of 0.2 from eps = 0.1, as a jitted
+    function of the elastic solid's G (swapped in with eqx.tree_at: lam stays concrete)."""
+    def f(G):
+        mat = eqx.tree_at(lambda m: m.G, SOLID, G)
+        _, h, _ = jv.collapse_mixed_fixed(mat, eps=0.1, n_xi=n_xi, n_eta=n_eta, dt=0.2,
+                                          n_steps=n_steps)
+        return h[-1, 0]
+
+    return jax.jit(f)
+
+
 @pytest.mark.slow
 def test_gradient_through_a_run_matches_central_differences():
     """d h_neck(t1 = 2)/dG through 10 method II steps (checkpointed scan, implicit-function
     derivatives) against central differences at step 1e-4 (truncation ~1e-8 relative);
     measured 8e-7. Slow: the reverse pass compiles for about a minute."""
-    def f(G):
-        mat = eqx.tree_at(lambda m: m.G, SOLID, G)
-        _, h, codes = jv.collapse_mixed_fixed(mat, eps=0.1, n_xi=21, n_eta=7, dt=0.2,
-                                              n_steps=10)
-        return h[-1, 0]
-
-    f = jax.jit(f)
+    f = _h_neck_after(21, 7, 10)
     G = jnp.asarray(0.0119)
     g = jax.jit(jax.grad(f))(G)
     fd = central_difference(f, G, 1e-4)
@@ -150,13 +156,7 @@ def test_forward_derivative_through_a_run_matches_central_differences():
     """The same derivative in forward mode (jax.jvp through the implicit-function step),
     2 steps on 11 x 5: against central differences at step 1e-4 (truncation ~1e-8
     relative). Slow: about a minute of compiling."""
-    def f(G):
-        mat = eqx.tree_at(lambda m: m.G, SOLID, G)
-        _, h, codes = jv.collapse_mixed_fixed(mat, eps=0.1, n_xi=11, n_eta=5, dt=0.2,
-                                              n_steps=2)
-        return h[-1, 0]
-
-    f = jax.jit(f)
+    f = _h_neck_after(11, 5, 2)
     G = jnp.asarray(0.0119)
     _, g = jax.jit(lambda G: jax.jvp(f, (G,), (jnp.ones(()),)))(G)
     fd = central_difference(f, G, 1e-4)
