@@ -5,7 +5,10 @@ or II)."""
 import argparse
 import json
 import math
+import os
+import signal
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,6 +33,156 @@ class CLIError(Exception):
     pass
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``jaxvisco collapse: error: argument --lam: ...``)."""
+
+    def error(self, message):
+        print(f"{self.prog}: error: {message}", file=sys.stderr)
+        sys.exit(2)
+
+
+class _Store(argparse._StoreAction):
+    """The store action that also records which flags the user typed (``args._given``):
+    a flag that does not apply, or that would change a resumed run, is refused only when
+    given."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        namespace._given = {*getattr(namespace, "_given", ()), self.dest}
+        super().__call__(parser, namespace, values, option_string)
+
+
+def _real(*, lower=None, upper=None, lower_open=False, positive=False, allow_inf=False):
+    """An argparse type: a finite float within bounds (the message names the flag)."""
+    if positive:
+        lower, lower_open = 0.0, True
+
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if math.isnan(v) or (math.isinf(v) and not (allow_inf and v > 0)):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+        if lower is not None and (v <= lower if lower_open else v < lower):
+            raise argparse.ArgumentTypeError(
+                f"must be {'>' if lower_open else '>='} {lower:g}, got {text!r}")
+        if upper is not None and v > upper:
+            raise argparse.ArgumentTypeError(f"must be <= {upper:g}, got {text!r}")
+        return v
+
+    return parse
+
+
+def _count(lower: int):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if v < lower:
+            raise argparse.ArgumentTypeError(f"must be >= {lower}, got {text!r}")
+        return v
+
+    return parse
+
+
+def _lam(text):
+    if str(text).strip().lower() in ("inf", "infinity"):
+        return "inf"
+    return _real(positive=True)(text)
+
+
+OUTPUT_FILES = ("arguments.json", "checkpoint.npz", "history.csv", "snapshots.npz",
+                "summary.json")
+LOCK = ".jaxvisco.lock"
+
+
+def _probe(folder: Path, flag: str, shown: Path) -> None:
+    """Make ``folder`` (and its parents) and write a scratch file there, or refuse."""
+    for parent in (folder, *folder.parents):
+        if parent.exists():
+            if not parent.is_dir():
+                raise CLIError(f"{flag} {shown}: {parent} is a file, not a folder")
+            break
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".jaxvisco-probe-")
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as e:
+        raise CLIError(f"{flag} {shown}: cannot write in {folder} ({e.strerror})") from None
+
+
+def _check_target(path: Path, flag: str) -> None:
+    """Refuse a file target that cannot be written, before any computing: a folder in its
+    place, a parent that is a file, or no permission to write."""
+    if path.is_dir():
+        raise CLIError(f"{flag} {path}: is a folder, not a file")
+    _probe(path.parent, flag, path)
+
+
+def _check_out(out: Path, *, overwrite: bool, resume: bool = False) -> None:
+    """Refuse an output folder that cannot be written or that already holds results."""
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"--out {out}: is a file, not a folder")
+    fresh = not out.exists()
+    _probe(out, "--resume" if resume else "--out", out)
+    if resume or overwrite or fresh:
+        return
+    used = [p.name for p in out.iterdir() if p.name != LOCK]
+    if used:
+        raise CLIError(f"--out {out} already holds results ({', '.join(sorted(used)[:4])}"
+                       f"{', ...' if len(used) > 4 else ''}): choose another folder, "
+                       f"continue it with --resume {out}, or replace it with --overwrite")
+
+
+class _Lock:
+    """An exclusive lock file in the output folder: two runs never write one folder."""
+
+    def __init__(self, out: Path):
+        self.path = out / LOCK
+        out.mkdir(parents=True, exist_ok=True)
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                try:
+                    pid = int(self.path.read_text().strip() or 0)
+                except (OSError, ValueError):
+                    pid = 0
+                if pid and _alive(pid):
+                    raise CLIError(f"--out {out}: another jaxvisco run (pid {pid}) is writing "
+                                   f"there") from None
+                self.path.unlink(missing_ok=True)  # stale: that run is gone
+                continue
+            with os.fdopen(fd, "w") as fh:
+                fh.write(str(os.getpid()))
+            return
+        raise CLIError(f"--out {out}: cannot take the lock {self.path}")
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.path.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _write_json(path: Path, data) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=2, allow_nan=False))
+    os.replace(tmp, path)
+
+
 def _assignments(text: str | None, what: str) -> dict:
     out = {}
     if not text:
@@ -51,13 +204,26 @@ def read_csv(path: Path, protocol: str) -> tuple[np.ndarray, dict]:
 
     xname, _, _, observables = PROTOCOLS[protocol]
     try:
-        lines = path.read_text().splitlines()
+        raw = path.read_bytes()
     except OSError as e:
         raise CLIError(f"cannot read {path}: {e.strerror}") from None
+    try:
+        text = raw.decode("utf-8-sig")  # a byte-order mark (spreadsheet exports) is dropped
+    except UnicodeDecodeError as e:
+        line = raw[:e.start].count(b"\n") + 1
+        raise CLIError(f"{path}, line {line}: not UTF-8 text (byte {raw[e.start]:#x}); save "
+                       f"the file as UTF-8") from None
+    lines = text.splitlines()
     lines = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.startswith("#")]
     if not lines:
         raise CLIError(f"{path}: the file is empty")
-    header = [h.strip() for h in lines[0][1].split(",")]
+    def cells_of(ln):  # a trailing comma (spreadsheet exports) adds no column
+        cells = [c.strip() for c in ln.split(",")]
+        while len(cells) > 1 and cells[-1] == "":
+            cells.pop()
+        return cells
+
+    header = cells_of(lines[0][1])
     if header[0] != xname:
         raise CLIError(f"{path}: the first column must be {xname!r} for protocol {protocol!r}, "
                        f"found {header[0]!r}")
@@ -71,7 +237,7 @@ def read_csv(path: Path, protocol: str) -> tuple[np.ndarray, dict]:
         raise CLIError(f"{path}: a column name appears twice")
     rows = []
     for lineno, ln in lines[1:]:
-        cells = [c.strip() for c in ln.split(",")]
+        cells = cells_of(ln)
         if len(cells) != len(header):
             raise CLIError(f"{path}, line {lineno}: expected {len(header)} values, "
                            f"found {len(cells)}")
@@ -106,6 +272,11 @@ def cmd_fit(args) -> int:
         raise CLIError(f"unknown model {args.model!r}; choose from {', '.join(MODELS)}")
     fields = MODELS[args.model][1]
     names = [n.strip() for n in args.fit.split(",") if n.strip()]
+    if not names:
+        raise CLIError("--fit names no parameter (e.g. --fit G,lam)")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise CLIError(f"--fit names {', '.join(twice)} twice")
     for n in names:
         if n not in fields:
             raise CLIError(f"model {args.model} has no parameter {n!r} ({', '.join(fields)})")
@@ -125,24 +296,38 @@ def cmd_fit(args) -> int:
             raise CLIError(f"{args.model} has no solvent: fit oldroyd-b/oldroyd-a instead")
         values["eta_s"] = 0.0
 
+    for flag, target in (("--json", args.json), ("--plot", args.plot)):
+        if target:
+            _check_target(Path(target), flag)
     x, data = read_csv(Path(args.data), args.protocol)
     options = {}
     if args.protocol in ("startup-shear", "startup-extension"):
         if args.rate is None:
             raise CLIError(f"protocol {args.protocol} needs --rate")
+        if args.rate == 0:
+            raise CLIError("--rate 0 is no start-up test (the stress stays 0)")
         options["rate"] = args.rate
     if args.protocol == "step-strain":
         if args.strain is None:
             raise CLIError("protocol step-strain needs --strain")
+        if args.strain == 0:
+            raise CLIError("--strain 0 is no step-strain test (the stress stays 0)")
         options["strain"] = args.strain
+    for flag in ("rate", "strain", "gamma", "R0"):
+        if flag in getattr(args, "_given", set()) and flag not in {
+                "startup-shear": ("rate",), "startup-extension": ("rate",),
+                "step-strain": ("strain",), "caber": ("gamma", "R0")}.get(args.protocol, ()):
+            raise CLIError(f"--{flag} does not apply to --protocol {args.protocol}")
     if args.protocol == "caber":
         options.update(gamma=args.gamma, R0=args.R0)
     try:
         model = _build_model(args.model, values)
         exp = jaxvisco.Experiment(args.protocol, x, data, **options)
     except ValueError as e:
-        raise CLIError(str(e)) from None
+        raise CLIError(f"{args.data}: {e}" if "must" in str(e) or "repeated" in str(e)
+                       or "beyond" in str(e) or "measures" in str(e) else str(e)) from None
 
+    print(f"jaxvisco fit: {args.model}, {args.protocol}: compiling and fitting ...", flush=True)
     t0 = time.perf_counter()
     res = jaxvisco.fit(model, exp, names, method=args.method, max_steps=args.max_steps)
     wall = time.perf_counter() - t0
@@ -153,9 +338,13 @@ def cmd_fit(args) -> int:
     out = {}
     for n in names:
         v, e = float(res.values[n]), float(res.stderr[n])
+        if not res.determined[n]:
+            print(f"  {n:<10} {v:>14.6g} {'undetermined':>12}")
+            out[n] = {"value": v, "stderr": None, "determined": False}
+            continue
         rel = e / abs(v) if v != 0 else float("inf")
         print(f"  {n:<10} {v:>14.6g} {e:>12.3g} {100 * rel:>7.2f}%")
-        out[n] = {"value": v, "stderr": e}
+        out[n] = {"value": v, "stderr": e, "determined": True}
     for n, v in fixed.items():
         print(f"  {n:<10} {v:>14.6g} {'(fixed)':>12}")
     summary = {
@@ -173,13 +362,13 @@ def cmd_fit(args) -> int:
     }
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(summary, indent=2))
+        _write_json(Path(args.json), summary)
         print(f"  wrote {args.json}")
     plot = args.plot or (str(Path(args.json).with_suffix(".png")) if args.json else None)
     if plot:
         _plot_fit(res.model, exp, plot)
         print(f"  wrote {plot}")
-    return 0 if bool(res.converged) else 3
+    return 0 if bool(res.converged) and all(res.determined.values()) else 3
 
 
 def _plot_fit(model, exp, path):
@@ -222,7 +411,9 @@ def exp_xname(exp):
 def cmd_rheometry(args) -> int:
     from ._demo import rheometry_demo
 
-    rheometry_demo(Path(args.out))
+    out = Path(args.out)
+    _check_out(out, overwrite=args.overwrite)
+    rheometry_demo(out)
     return 0
 
 
@@ -253,9 +444,16 @@ def cmd_equilibrium(args) -> int:
     from ._plots import equilibrium_figure
 
     Gs = args.G or [0.2, 0.1]
+    given = getattr(args, "_given", set())
+    if args.model not in ENERGIES:
+        raise CLIError(f"unknown --model {args.model!r}; choose from {', '.join(ENERGIES)}")
+    for flag, model in (("C2", "mooney-rivlin"), ("L", "gent")):
+        if flag in given and args.model != model:
+            raise CLIError(f"--{flag} does not apply to --model {args.model}")
     if args.model == "mooney-rivlin" and not 0 <= args.C2 < 0.5:
         raise CLIError("--C2 must satisfy 0 <= C2 < 0.5 (C1 = 0.5 - C2 keeps unit modulus)")
     out = Path(args.out)
+    _check_out(out, overwrite=args.overwrite)
     try:
         material = _elastic_material(args)
         print(f"jaxvisco equilibrium: {args.model}, eps = {args.eps}, grid {args.neta} x "
@@ -265,7 +463,8 @@ def cmd_equilibrium(args) -> int:
                                   n_eta=args.neta, G_start=args.G_start,
                                   progress=lambda m: print("  " + m, flush=True))
     except ValueError as e:
-        raise CLIError(str(e)) from None
+        raise CLIError(_as_flags(str(e))) from None
+    _check_out(out, overwrite=args.overwrite)  # again: the folder may have changed meanwhile
     out.mkdir(parents=True, exist_ok=True)
     per_g = []
     for st in res.states:
@@ -287,7 +486,7 @@ def cmd_equilibrium(args) -> int:
                "continuation": [{"G": s.G, "converged": s.converged,
                                  "newton_iterations": s.iterations, "wall_time_s": s.wall_time}
                                 for s in res.steps]}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    _write_json(out / "summary.json", summary)
     if res.states:
         equilibrium_figure(res, out / "equilibrium.png")
     print(f"  {res.status}: {res.message}; wrote {out}/summary.json, shape_G*.csv, "
@@ -296,16 +495,46 @@ def cmd_equilibrium(args) -> int:
 
 
 THREAD_MODELS = ("newtonian", "oldroyd-b", "johnson-segalman", "fene-p", "fene-cr", "giesekus")
+# the material flags each thread model reads (beyond --Oh)
+MODEL_FLAGS = {"newtonian": (), "oldroyd-b": ("G", "lam"),
+               "johnson-segalman": ("G", "lam", "a"), "fene-p": ("G", "lam", "L"),
+               "fene-cr": ("G", "lam", "L"), "giesekus": ("G", "lam", "alpha")}
+FLAG = {"G": "--G", "lam": "--lam", "a": "--a", "L": "--L", "alpha": "--alpha", "Oh": "--Oh",
+        "nxi": "--nxi", "neta": "--neta", "eps": "--eps", "dt": "--dt", "t_end": "--t-end",
+        "rtol": "--rtol", "dt_max": "--dt-max", "steady_speed": "--steady-speed",
+        "steady_window": "--steady-window", "h_break": "--h-break",
+        "checkpoint_every": "--checkpoint-every", "checkpoint_steps": "--checkpoint-steps",
+        "checkpoint_dt": "--checkpoint-dt", "polymer_field": "--polymer-field",
+        "method": "--method", "model": "--model", "max_steps": "--max-steps",
+        "energy_rtol": "--energy-rtol", "max_memory": "--max-memory"}
+# what a resumed run may change: when it stops and how it saves
+RESUME_MAY_CHANGE = ("t_end", "max_steps", "checkpoint_every", "checkpoint_steps",
+                     "checkpoint_dt", "max_memory")
+# library parameter names in messages -> the flag the user typed
+LIBRARY_NAMES = (("eta_s", "--Oh"), ("n_xi", "--nxi"), ("n_eta", "--neta"), ("eps", "--eps"))
+
+
+def _as_flags(message: str) -> str:
+    import re
+
+    for name, flag in LIBRARY_NAMES:  # the subject of the message and its bounds only
+        message = re.sub(rf"^{name}(?!\w)", flag, message)
+        message = re.sub(rf"(?<=[<=] ){name}(?= [<=])", flag, message)
+    return message
 
 
 def _thread_material(args):
     import jaxvisco
 
-    lam = math.inf if str(args.lam).lower() in ("inf", "infinity") else float(args.lam)
+    given = getattr(args, "_given", set())
+    extra = [FLAG[k] for k in ("G", "lam", "a", "L", "alpha")
+             if k in given and k not in MODEL_FLAGS[args.model]]
+    if extra:
+        raise CLIError(f"{', '.join(extra)} {'does' if len(extra) == 1 else 'do'} not apply to "
+                       f"--model {args.model}")
+    lam = math.inf if args.lam == "inf" else float(args.lam)
     if args.model == "newtonian":
         return jaxvisco.Newtonian(args.Oh)
-    if args.G is None or args.G <= 0:
-        raise CLIError(f"--model {args.model} needs --G > 0 (G = 0 is --model newtonian)")
     if args.model == "oldroyd-b":
         return jaxvisco.OldroydB(args.G, lam, args.Oh)
     if args.model == "johnson-segalman":
@@ -314,103 +543,207 @@ def _thread_material(args):
         return jaxvisco.FENEP(args.G, lam, args.L, args.Oh)
     if args.model == "fene-cr":
         return jaxvisco.FENECR(args.G, lam, args.L, args.Oh)
-    if args.model == "giesekus":
-        return jaxvisco.Giesekus(args.G, lam, args.alpha, args.Oh)
-    raise CLIError(f"unknown model {args.model!r}; choose from {', '.join(THREAD_MODELS)}")
+    return jaxvisco.Giesekus(args.G, lam, args.alpha, args.Oh)
+
+
+def _memory_estimate(block: int, n_xi: int) -> float:
+    """Bytes a thread run needs at ``n_xi`` columns of ``block`` unknowns: the banded
+    Jacobian and its factors (a band of 5 blocks of ``block^2`` per column, FD4), the
+    colour tangents of its assembly and their copies through the chord loop, about 10 such
+    band arrays, plus 1 GB of runtime and compiled code. Both constants are measured: peak
+    resident memory 1.15 / 1.80 GB (method I) and 1.20 / 1.86 GB (method II) at 11 x 201 /
+    11 x 801 is 1.07 MB per column = 9.2 band arrays, on 0.94 GB."""
+    return 10 * 5 * n_xi * block**2 * 8 + 1.0e9
+
+
+def _physical_memory() -> float:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return math.inf
+
+
+def _resume_arguments(args) -> dict:
+    """The saved run's arguments with the allowed changes of this launch; refuse the rest."""
+    out = Path(args.resume)
+    saved_path = out / "arguments.json"
+    if not (out / "checkpoint.npz").is_file() or not saved_path.is_file():
+        raise CLIError(f"--resume {out}: no checkpoint.npz/arguments.json there")
+    try:
+        saved = json.loads(saved_path.read_text())
+        if not isinstance(saved, dict) or "model" not in saved:
+            raise ValueError("not a jaxvisco arguments file")
+    except (OSError, ValueError, UnicodeDecodeError) as e:
+        raise CLIError(f"--resume {out}: arguments.json is unreadable ({e})") from None
+    given = getattr(args, "_given", set()) - {"resume", "out", "overwrite"}
+    changed = [k for k in sorted(given) if k not in RESUME_MAY_CHANGE
+               and saved.get(k) != getattr(args, k)]
+    if changed:
+        raise CLIError("--resume continues the run saved in " + str(out) + ": " + ", ".join(
+            f"{FLAG.get(k, '--' + k)} {getattr(args, k)} differs from its {saved.get(k)}"
+            for k in changed) + " (only --t-end, --max-steps and the checkpoint options may "
+            "change; start a new run in another folder)")
+    merged = dict(saved)
+    for k in given & set(RESUME_MAY_CHANGE):
+        merged[k] = getattr(args, k)
+    return merged
+
+
+def _interrupt_now(signum, frame):
+    raise KeyboardInterrupt
 
 
 def cmd_collapse(args) -> int:
-    from ._eulerian import collapse
+    # until the run's own handlers take over (they stop after a step and save), SIGINT and
+    # SIGTERM end the launch cleanly: the lock is released and nothing half-written stays
+    old = {sig: signal.signal(sig, _interrupt_now) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return _collapse(args)
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+def _collapse(args) -> int:
+    from . import _threadrun
+    from ._eulerian import Scene, collapse
     from ._mixed import MixedScene, collapse_mixed
     from ._plots import collapse_figures
 
-    out = Path(args.out)
-    resume = None
-    if args.resume:
+    resume = bool(args.resume)
+    if resume:
         out = Path(args.resume)
-        saved = out / "arguments.json"
-        if not (out / "checkpoint.npz").exists() or not saved.exists():
-            raise CLIError(f"--resume {out}: no checkpoint.npz/arguments.json there")
-        keep = json.loads(saved.read_text())
-        for k, v in keep.items():
-            if k not in ("resume", "out", "func"):
-                setattr(args, k, v)
-        resume = out / "checkpoint.npz"
+        for k, v in _resume_arguments(args).items():
+            setattr(args, k, v)
+        ck = out / "checkpoint.npz"
+        try:
+            t_saved = float(_threadrun.read_checkpoint(ck)["t"])
+        except ValueError as e:
+            raise CLIError(f"--resume {out}: {e}") from None
+        if not args.t_end > t_saved:
+            raise CLIError(f"--resume {out}: the run is already at t = {t_saved:.6g}; give a "
+                           f"later --t-end to continue it")
+    else:
+        out = Path(args.out)
+    given = getattr(args, "_given", set())
+    method = args.method
+    if method == "mixed" and args.polymer_field != "auto":
+        raise CLIError("--polymer-field applies to --method eulerian only (method II carries "
+                       "the map)")
+    if args.model == "newtonian" and args.polymer_field != "auto":
+        raise CLIError("--polymer-field does not apply to --model newtonian (no polymer)")
+    if args.dt_max is not None and args.rtol is None:
+        raise CLIError("--dt-max applies to adaptive steps: give --rtol as well")
     try:
         material = _thread_material(args)
-        if not math.isfinite(args.t_end) or args.t_end <= 0:
-            raise CLIError("--t-end must be positive")
-        method = args.method
-        if method == "mixed" and args.polymer_field != "auto":
-            raise CLIError("--polymer-field applies to --method eulerian only (method II "
-                           "carries the map)")
-        if method == "mixed":  # its own checks (lam = inf, a = +-1) before any output
-            MixedScene(material, n_xi=args.nxi, n_eta=args.neta, eps=args.eps)
+        if method == "mixed":  # its own checks (lam = inf, a = +-1)
+            scene = MixedScene(material, n_xi=args.nxi, n_eta=args.neta, eps=args.eps)
+        else:
+            scene = Scene(material, n_xi=args.nxi, n_eta=args.neta, eps=args.eps,
+                          polymer_field=args.polymer_field)
     except ValueError as e:
-        raise CLIError(str(e)) from None
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "arguments.json").write_text(json.dumps(
-        {k: v for k, v in vars(args).items() if k not in ("func", "resume", "out")}, indent=2))
-    print(f"jaxvisco collapse ({method}): {args.model}, Oh = {args.Oh}, G = {args.G}, "
-          f"lam = {args.lam}, eps = {args.eps}, grid {args.neta} x {args.nxi}, dt = {args.dt}, "
-          f"t_end = {args.t_end}{' (resumed)' if resume else ''}", flush=True)
-    width, last = 30, [-1.0]
+        raise CLIError(_as_flags(str(e))) from None
+    bound = args.dt if args.rtol is None else args.dt_max
+    if bound is not None and args.t_end / bound > args.max_steps:
+        raise CLIError(f"--t-end {args.t_end:g} needs {math.ceil(args.t_end / bound)} steps of "
+                       f"{'--dt' if args.rtol is None else '--dt-max'} {bound:g}, more than "
+                       f"--max-steps {args.max_steps}: raise --max-steps or the step")
+    need = _memory_estimate(scene.block, args.nxi)
+    limit = args.max_memory * 1e9 if args.max_memory else 0.8 * _physical_memory()
+    if need > limit:
+        raise CLIError(f"grid --neta {args.neta} x --nxi {args.nxi} needs about "
+                       f"{need / 1e9:.1f} GB ({scene.block} unknowns per column), more than "
+                       f"{'--max-memory' if args.max_memory else '80% of this machine'} "
+                       f"({limit / 1e9:.1f} GB)")
+    _check_out(out, overwrite=args.overwrite, resume=resume)
+    del given
 
-    def progress(t, h_min, dt, it, speed):
-        frac = min(t / args.t_end, 1.0)
-        if frac - last[0] < 0.01 and t < args.t_end:
-            return
-        last[0] = frac
-        bar = "#" * int(width * frac) + "." * (width - int(width * frac))
-        print(f"  [{bar}] t = {t:8.3f}  h_min = {h_min:.5f}  dt = {dt:.3g}  Newton {it:2d}  "
-              f"|v| = {speed:.1e}", flush=True)
+    with _Lock(out):
+        if args.overwrite and not resume:
+            for name in OUTPUT_FILES:
+                (out / name).unlink(missing_ok=True)
+            for png in out.glob("*.png"):
+                png.unlink()
+        _write_json(out / "arguments.json", {k: v for k, v in vars(args).items()
+                                             if k not in ("func", "resume", "out", "overwrite",
+                                                          "_given", "command")})
+        print(f"jaxvisco collapse ({method}): {args.model}, Oh = {args.Oh}, G = {args.G}, "
+              f"lam = {args.lam}, eps = {args.eps}, grid {args.neta} x {args.nxi}, "
+              f"dt = {args.dt}, t_end = {args.t_end}{' (resumed)' if resume else ''}; "
+              f"compiling ...", flush=True)
+        width, last = 30, [-1.0]
 
-    try:
+        def progress(t, h_min, dt, it, speed):
+            frac = min(t / args.t_end, 1.0)
+            if frac - last[0] < 0.01 and t < args.t_end:
+                return
+            last[0] = frac
+            bar = "#" * int(width * frac) + "." * (width - int(width * frac))
+            print(f"  [{bar}] t = {t:8.3f}  h_min = {h_min:.5f}  dt = {dt:.3g}  "
+                  f"Newton {it:2d}  |v| = {speed:.1e}", flush=True)
+
         kw = dict(eps=args.eps, n_xi=args.nxi, n_eta=args.neta, dt=args.dt,
                   t_end=args.t_end, h_break=args.h_break, rtol=args.rtol,
                   dt_max=args.dt_max, steady_speed=args.steady_speed,
+                  steady_window=args.steady_window, energy_rtol=args.energy_rtol,
                   checkpoint=out / "checkpoint.npz", checkpoint_every=args.checkpoint_every,
-                  resume=resume, progress=progress)
-        if method == "mixed":
-            run = collapse_mixed(material, **kw)
-        else:
-            run = collapse(material, polymer_field=args.polymer_field, **kw)
-    except ValueError as e:
-        raise CLIError(str(e)) from None
-    H = run.history
-    cols = run.columns
-    finite = np.all(np.isfinite(np.column_stack([H[k] for k in cols])), axis=1)
-    np.savetxt(out / "history.csv", np.column_stack([H[k] for k in cols])[finite],
-               delimiter=",", header=",".join(cols), comments="")
-    np.savez(out / "snapshots.npz", t=run.snapshot_times, u=run.snapshots)
-    paths = collapse_figures(run, material, out)
-    summary = {"method": method, "model": args.model, "G": args.G, "Oh": args.Oh,
-               "lam": str(args.lam), "eps": args.eps, "n_xi": args.nxi, "n_eta": args.neta,
-               "dt": args.dt,
-               "rtol": args.rtol, "t_end": args.t_end, "status": run.status, "reason": run.message,
-               "t_final": float(H["t"][-1]), "h_min_final": float(H["h_min"][-1]),
-               "steps": int(len(H["t"]) - 1), "rejected_steps": run.rejected,
-               "wall_time_s": run.wall_time,
-               "volume_drift": float(H["volume"][-1] / H["volume"][0] - 1),
-               "unknowns_per_column": run.scene.block,
-               "polymer_field": ("map" if method == "mixed" else
-                                 "labels" if run.scene.labels else
-                                 "conformation" if run.scene.polymer else "none")}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+                  checkpoint_steps=args.checkpoint_steps, checkpoint_dt=args.checkpoint_dt,
+                  max_steps=args.max_steps, history_file=out / "history.csv",
+                  handle_signals=True, resume=out / "checkpoint.npz" if resume else None,
+                  progress=progress)
+        try:
+            if method == "mixed":
+                run = collapse_mixed(material, **kw)
+            else:
+                run = collapse(material, polymer_field=args.polymer_field, **kw)
+        except ValueError as e:
+            raise CLIError(_as_flags(str(e))) from None
+        H = run.history
+        np.savez(out / "snapshots.npz", t=run.snapshot_times, u=run.snapshots)
+        paths = collapse_figures(run, material, out)
+        summary = {"method": method, "model": args.model,
+                   **{k: getattr(args, k) for k in MODEL_FLAGS[args.model]},
+                   "Oh": args.Oh, "eps": args.eps, "n_xi": args.nxi, "n_eta": args.neta,
+                   "dt": args.dt, "rtol": args.rtol, "t_end": args.t_end,
+                   "status": run.status, "reason": run.message,
+                   "t_final": float(H["t"][-1]), "h_min_final": float(H["h_min"][-1]),
+                   "steps": int(len(H["t"]) - 1), "rejected_steps": run.rejected,
+                   "wall_time_s": run.wall_time,
+                   "volume_drift": float(H["volume"][-1] / H["volume"][0] - 1),
+                   "unknowns_per_column": run.scene.block,
+                   "polymer_field": ("map" if method == "mixed" else
+                                     "labels" if run.scene.labels else
+                                     "conformation" if run.scene.polymer else "none"),
+                   "record": run.record}
+        _write_json(out / "summary.json", summary)
+    if run.status == "interrupted":
+        print(f"  {run.message}: saved; continue with jaxvisco collapse --resume {out}",
+              file=sys.stderr, flush=True)
+        return 130
     print(f"  {run.status}: {run.message}; wrote {out}/history.csv, summary.json, "
           f"snapshots.npz, checkpoint.npz, {', '.join(p.name for p in paths)}")
     return 0 if run.status in ("steady", "breakup", "completed", "singular-map") else 3
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="jaxvisco", description=__doc__)
-    sub = p.add_subparsers(dest="command", required=True)
+    p = _Parser(prog="jaxvisco", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    real, positive, count = _real(), _real(positive=True), _count
 
-    r = sub.add_parser("rheometry", help="rheometry tour of the named models: table + figure")
+    def command(name, **kw):
+        c = sub.add_parser(name, **kw)
+        c.register("action", None, _Store)
+        c.register("action", "store", _Store)
+        return c
+
+    overwrite = dict(action="store_true", help="replace the results already in --out")
+
+    r = command("rheometry", help="rheometry tour of the named models: table + figure")
     r.add_argument("--out", default="results/rheometry", help="output folder")
+    r.add_argument("--overwrite", **overwrite)
     r.set_defaults(func=cmd_rheometry)
 
-    f = sub.add_parser("fit", help="fit material parameters to a CSV data file")
+    f = command("fit", help="fit material parameters to a CSV data file")
     f.add_argument("data", help="CSV: header row; first column t, rate or omega")
     f.add_argument("--protocol", required=True,
                    help="steady-shear, startup-shear, saos, startup-extension, "
@@ -419,78 +752,109 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--fit", required=True, help="comma-separated parameters to fit")
     f.add_argument("--fixed", help="NAME=VALUE,... parameters held fixed")
     f.add_argument("--init", help="NAME=VALUE,... starting values of fitted parameters")
-    f.add_argument("--rate", type=float, help="shear or extension rate of a start-up test")
-    f.add_argument("--strain", type=float, help="strain of a step-strain test")
-    f.add_argument("--gamma", type=float, default=1.0, help="surface tension (caber)")
-    f.add_argument("--R0", type=float, default=1.0, help="initial radius (caber)")
+    f.add_argument("--rate", type=real, help="shear or extension rate of a start-up test")
+    f.add_argument("--strain", type=real, help="strain of a step-strain test")
+    f.add_argument("--gamma", type=positive, default=1.0, help="surface tension (caber)")
+    f.add_argument("--R0", type=positive, default=1.0, help="initial radius (caber)")
     f.add_argument("--method", default="levenberg-marquardt",
                    choices=["levenberg-marquardt", "adam", "lbfgs"])
-    f.add_argument("--max-steps", type=int, default=200)
+    f.add_argument("--max-steps", type=count(1), default=200)
     f.add_argument("--json", help="write the fitted parameters and errors as JSON here")
     f.add_argument("--plot", help="figure of data against fit (default: next to --json)")
     f.set_defaults(func=cmd_fit)
 
-    e = sub.add_parser("equilibrium", help="elastic equilibrium of the capillary thread "
-                                           "(continuation in G)")
-    e.add_argument("--G", type=float, action="append",
+    e = command("equilibrium", help="elastic equilibrium of the capillary thread "
+                                    "(continuation in G)")
+    e.add_argument("--G", type=positive, action="append",
                    help="modulus mu R0/gamma (repeat for several; default 0.2 and 0.1)")
     e.add_argument("--model", default="neo-hookean", help=", ".join(ENERGIES))
-    e.add_argument("--C2", type=float, default=0.1,
+    e.add_argument("--C2", type=real, default=0.1,
                    help="Mooney-Rivlin C2 (C1 = 0.5 - C2: unit small-strain modulus)")
-    e.add_argument("--L", type=float, default=10.0, help="Gent extensibility")
-    e.add_argument("--eps", type=float, default=0.05, help="perturbation amplitude")
-    e.add_argument("--nxi", type=int, default=301, help="xi points")
-    e.add_argument("--neta", type=int, default=11, help="Chebyshev eta points")
-    e.add_argument("--G-start", type=float, default=100.0, help="stiff start of continuation")
+    e.add_argument("--L", type=_real(lower=math.sqrt(3), lower_open=True), default=10.0,
+                   help="Gent extensibility (L^2 > 3)")
+    e.add_argument("--eps", type=real, default=0.05, help="perturbation amplitude")
+    e.add_argument("--nxi", type=count(5), default=301, help="xi points")
+    e.add_argument("--neta", type=count(3), default=11, help="Chebyshev eta points")
+    e.add_argument("--G-start", type=positive, default=100.0,
+                   help="stiff start of continuation")
     e.add_argument("--out", default="results/equilibrium", help="output folder")
+    e.add_argument("--overwrite", **overwrite)
     e.set_defaults(func=cmd_equilibrium)
 
-    c = sub.add_parser("collapse", help="dynamics of the capillary thread: Eulerian (method I) "
-                                        "or mixed Euler-Lagrange (method II)")
+    c = command("collapse", help="dynamics of the capillary thread: Eulerian (method I) "
+                                 "or mixed Euler-Lagrange (method II)")
     c.add_argument("--method", default="eulerian", choices=("eulerian", "mixed"),
                    help="eulerian: method I (any model, finite lam); mixed: method II, the "
                         "Lagrangian map (lam = inf or newtonian; works at --Oh 0)")
-    c.add_argument("--model", default="oldroyd-b", help=", ".join(THREAD_MODELS))
-    c.add_argument("--G", type=float, default=0.0119, help="modulus mu R0/gamma")
-    c.add_argument("--Oh", type=float, default=0.79, help="solvent Ohnesorge number")
-    c.add_argument("--lam", default="inf", help="relaxation time (inf: the elastic limit)")
-    c.add_argument("--a", type=float, default=1.0, help="Johnson-Segalman slip")
-    c.add_argument("--L", type=float, default=10.0, help="FENE extensibility")
-    c.add_argument("--alpha", type=float, default=0.2, help="Giesekus mobility")
-    c.add_argument("--eps", type=float, default=0.05, help="perturbation amplitude")
-    c.add_argument("--nxi", type=int, default=201,
+    c.add_argument("--model", default="oldroyd-b", choices=THREAD_MODELS)
+    c.add_argument("--G", type=positive, default=0.0119, help="modulus mu R0/gamma")
+    c.add_argument("--Oh", type=_real(lower=0.0), default=0.79,
+                   help="solvent Ohnesorge number")
+    c.add_argument("--lam", type=_lam, default="inf",
+                   help="relaxation time (inf: the elastic limit)")
+    c.add_argument("--a", type=_real(lower=-1.0, upper=1.0), default=1.0,
+                   help="Johnson-Segalman slip, -1 <= a <= 1")
+    c.add_argument("--L", type=_real(lower=math.sqrt(3), lower_open=True), default=10.0,
+                   help="FENE extensibility (L^2 > 3)")
+    c.add_argument("--alpha", type=_real(lower=0.0, upper=1.0), default=0.2,
+                   help="Giesekus mobility")
+    c.add_argument("--eps", type=real, default=0.05, help="perturbation amplitude")
+    c.add_argument("--nxi", type=count(5), default=201,
                    help="xi points (Fig. 3: 101 under-resolves the thread/drop junction)")
-    c.add_argument("--neta", type=int, default=9, help="Chebyshev eta points")
-    c.add_argument("--dt", type=float, default=0.1,
+    c.add_argument("--neta", type=count(3), default=9, help="Chebyshev eta points")
+    c.add_argument("--dt", type=positive, default=0.1,
                    help="time step (Fig. 3: lam = inf keeps the collapse's dt^2 error; the "
                         "plateau is 2.2e-3 off at dt 0.25, 3.9e-4 at 0.1, 9e-5 at 0.05)")
-    c.add_argument("--t-end", type=float, default=60.0,
+    c.add_argument("--t-end", type=positive, default=60.0,
                    help="end time (60: the Fig. 3 thread has collapsed onto its plateau)")
-    c.add_argument("--rtol", type=float, default=None,
+    c.add_argument("--max-steps", type=count(1), default=100_000,
+                   help="most accepted steps; a run that cannot reach --t-end is refused")
+    c.add_argument("--rtol", type=positive, default=None,
                    help="adaptive steps by local error control (then --dt is the first step)")
-    c.add_argument("--dt-max", type=float, default=None, help="largest step with --rtol")
-    c.add_argument("--steady-speed", type=float, default=1e-6,
-                   help="status steady once the largest speed falls below this")
-    c.add_argument("--h-break", type=float, default=0.02, help="breakup threshold on h_min")
-    c.add_argument("--checkpoint-every", type=float, default=120.0,
-                   help="seconds of wall time between checkpoints")
+    c.add_argument("--dt-max", type=positive, default=None, help="largest step with --rtol")
+    c.add_argument("--steady-speed", type=positive, default=1e-6,
+                   help="status steady once the largest speed stays below this ...")
+    c.add_argument("--steady-window", type=_real(lower=0.0), default=1.0,
+                   help="... for this long (time units)")
+    c.add_argument("--energy-rtol", type=positive, default=1e-3,
+                   help="stop as unstable when the free energy rises faster than this "
+                        "fraction of E(0) per unit time")
+    c.add_argument("--h-break", type=positive, default=0.02, help="breakup threshold on h_min")
+    c.add_argument("--checkpoint-every", type=positive, default=30.0,
+                   help="seconds of wall time between checkpoints (also at the start, on "
+                        "Ctrl-C and at the end)")
+    c.add_argument("--checkpoint-steps", type=count(1), default=None,
+                   help="also checkpoint every this many steps")
+    c.add_argument("--checkpoint-dt", type=positive, default=None,
+                   help="also checkpoint every this much simulated time")
+    c.add_argument("--max-memory", type=positive, default=None,
+                   help="GB the run may use (default: 80%% of this machine)")
     c.add_argument("--polymer-field", default="auto",
                    choices=("auto", "labels", "conformation"),
                    help="lam = inf with a = +-1: advect the reference map (labels, stable at "
                         "rest; the auto choice) or A itself (the paper's method I)")
     c.add_argument("--out", default="results/collapse", help="output folder")
-    c.add_argument("--resume", help="continue the run saved in this folder")
+    c.add_argument("--overwrite", **overwrite)
+    c.add_argument("--resume", help="continue the run saved in this folder (with a later "
+                                    "--t-end, say)")
     c.set_defaults(func=cmd_collapse)
     return p
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # argparse: --help (0) or a one-line usage error (2)
+        return int(e.code or 0)
     try:
         return args.func(args)
     except CLIError as e:
         print(f"jaxvisco {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"jaxvisco {args.command}: interrupted (what was checkpointed stays in the "
+              f"output folder)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -425,8 +425,9 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
              dt_min: float | None = None, dt_max: float | None = None,
              rtol: float | None = None, atol: float = 1e-6, h_break: float = 0.02,
              steady_speed: float = 1e-6, snapshot_every: int = 50, newton: dict | None = None,
-             reuse_factors: bool = True, checkpoint=None, checkpoint_every: float = 120.0,
-             resume=None, progress=None, polymer_field: str = "auto") -> Collapse:
+             reuse_factors: bool = True, checkpoint=None, checkpoint_every: float = 30.0,
+             resume=None, progress=None, polymer_field: str = "auto",
+             **run_options) -> Collapse:
     """Run the thread scene from rest (eq. h0) with ``material`` (``eta_s`` is Oh).
 
     BDF2 with step ``dt`` (halved on Newton failure down to ``dt_min``, grown back after).
@@ -443,12 +444,16 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
     converge at ``dt_min`` or the state stops being finite (every accepted step kept, and the
     message describes the last good state), ``completed`` at ``t_end``.
     ``progress(t, h_min, dt, newton_iterations, max_speed)`` is called after each step. With
-    ``checkpoint`` (a file path) the run state is written there every ``checkpoint_every``
-    seconds of wall time and at the end; ``resume`` (such a file) continues a run where its
-    checkpoint left it: for fixed steps the same steps, with the same result to the Newton
-    tolerance (the resumed run refactors at its first step; with ``rtol`` the step restarts
-    at ``dt``). ``polymer_field`` chooses labels or the conformation tensor for an elastic
-    polymer (see :class:`Scene`; default: labels wherever they apply).
+    ``checkpoint`` (a file path) the run state is written there at the start, every
+    ``checkpoint_every`` seconds of wall time and at the end; ``resume`` (such a file)
+    continues a run where its checkpoint left it, refusing a checkpoint of another scene,
+    material or time stepping: for fixed steps the same steps, with the same result to the
+    Newton tolerance (the resumed run refactors at its first step; with ``rtol`` the step
+    restarts at ``dt``). ``run_options`` are those of :func:`jaxvisco._threadrun.drive`:
+    ``checkpoint_steps``, ``checkpoint_dt``, ``history_file``, ``steady_window``,
+    ``energy_rtol``, ``max_steps``, ``handle_signals``. ``polymer_field`` chooses labels
+    or the conformation tensor for an elastic polymer (see :class:`Scene`; default: labels
+    wherever they apply).
     """
     ensure_x64()
     for name, v in (("dt", dt), ("t_end", t_end), ("h_break", h_break), ("atol", atol),
@@ -456,7 +461,6 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
         if v is not None:
             check(name, v, lower=0.0, lower_open=True)
     scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=eps, polymer_field=polymer_field)
-    check("snapshot_every", snapshot_every, lower=1)
     structure = scene.structure()
     return drive(Residual(scene), scene.initial_state(), material,
                  diagnostics=lambda u, m: _diagnostics(structure, u, m),
@@ -465,7 +469,7 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
                  rtol=rtol, atol=atol, h_break=h_break, steady_speed=steady_speed,
                  snapshot_every=snapshot_every, newton=newton, reuse_factors=reuse_factors,
                  checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume,
-                 progress=progress, scene=scene)
+                 progress=progress, scene=scene, material=material, **run_options)
 
 
 def _diagnosis(scene: Scene, u, material, hist) -> str:

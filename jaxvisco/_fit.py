@@ -69,6 +69,17 @@ class Experiment(eqx.Module, strict=True):
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 1 or x.size == 0:
             raise ValueError(f"{xname} must be a non-empty 1D array")
+        _check_abscissa(protocol, xname, x)
+        for opt in ("rate", "strain"):
+            if opt in options:
+                v = float(options[opt])
+                if not np.isfinite(v) or v == 0:
+                    raise ValueError(f"{opt} must be finite and non-zero for {protocol!r}, "
+                                     f"got {v} (a test at {opt} 0 measures nothing)")
+        for opt in ("gamma", "R0"):
+            if opt in options and not (np.isfinite(float(options[opt]))
+                                       and float(options[opt]) > 0):
+                raise ValueError(f"{opt} must be positive and finite, got {options[opt]}")
         if not data:
             raise ValueError("an experiment needs at least one observable")
         clean = {}
@@ -83,6 +94,9 @@ class Experiment(eqx.Module, strict=True):
                 raise ValueError(f"{name} has shape {y.shape}, but {xname} has {x.shape}")
             if not np.all(np.isfinite(y)):
                 raise ValueError(f"{name} contains non-finite values")
+            if np.max(np.abs(y)) > _LARGEST:
+                raise ValueError(f"{name} has values beyond {_LARGEST:g} in magnitude: their "
+                                 f"squares overflow float64; express the data in other units")
             clean[name] = jnp.asarray(y)
         if sigma is not None:
             sigma = {k: jnp.asarray(np.broadcast_to(np.asarray(v, np.float64), x.shape))
@@ -97,6 +111,32 @@ class Experiment(eqx.Module, strict=True):
         self.data = clean
         self.sigma = sigma
         self.options = {k: float(v) for k, v in options.items()}
+
+
+# data beyond this magnitude cannot be fitted: squared residuals of the optimiser overflow
+_LARGEST = 1e100
+
+
+def _check_abscissa(protocol, xname, x):
+    """Times start at 0 or later and increase strictly; rates and frequencies are finite,
+    non-zero (frequencies positive) and distinct."""
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"{xname} contains non-finite values")
+    if protocol in _TIME_PROTOCOLS:
+        if x[0] < 0:
+            raise ValueError(f"t must be >= 0 (the test starts at t = 0), got t = {x[0]:g}")
+        bad = np.flatnonzero(np.diff(x) <= 0)
+        if bad.size:
+            k = int(bad[0])
+            raise ValueError(f"t must increase strictly: data point {k + 2} (t = {x[k + 1]:g}) "
+                             f"follows t = {x[k]:g}")
+    else:
+        if protocol == "saos" and np.any(x <= 0):
+            raise ValueError("omega must be positive")
+        if np.any(x == 0):
+            raise ValueError(f"{xname} = 0 measures nothing in {protocol!r}")
+        if np.unique(x).size != x.size:
+            raise ValueError(f"{xname} has repeated values")
 
 
 def predict(model: AbstractMaterial, experiment: Experiment, *, adjoint=None,
@@ -177,6 +217,7 @@ class FitResult(eqx.Module, strict=True):
     values: dict
     stderr: dict
     covariance: Array
+    determined: dict
     cost: Array
     residuals: Array
     n_data: int = eqx.field(static=True)
@@ -193,7 +234,9 @@ def _residual_fn(model, names, transforms, experiments, adjoint, solver=None):
             if exp.sigma is not None and name in exp.sigma:
                 scales.append(exp.sigma[name])
             else:
-                rms = jnp.sqrt(jnp.mean(y**2))
+                # the RMS through the largest value: no square of a large value overflows
+                big = jnp.max(jnp.abs(y))
+                rms = big * jnp.sqrt(jnp.mean((y / jnp.where(big > 0, big, 1.0)) ** 2))
                 scales.append(jnp.where(rms > 0, rms, 1.0) * jnp.ones_like(y))
 
     def from_theta(theta):
@@ -269,6 +312,7 @@ def fit(
     learning_rate: float = 0.05,
     absolute_sigma: bool = False,
     solver=None,
+    rank_rtol: float = 1e-8,
 ) -> FitResult:
     """Fit the parameters ``params`` of ``model`` to ``experiments``.
 
@@ -279,6 +323,12 @@ def fit(
     positive, ``alpha`` in (0, 1), ``a`` in (-1, 1) and ``L > sqrt(3)``. The starting point is
     the value in ``model``, which must lie strictly inside the bounds. ``solver`` is the
     diffrax solver of the predictions (default: each protocol's own, Tsit5 except CaBER).
+    Standard errors come from the singular value decomposition of ``J`` scaled by the
+    parameter values (relative sensitivities): directions with a singular value below
+    ``rank_rtol`` times the largest are not determined by the data (1e-8: about the relative
+    accuracy of ``J`` through the ODE solves); a parameter with a component along such a
+    direction is reported with ``determined[name] = False`` and an infinite standard error,
+    never as ``+- 0``.
     Prefer explicit solvers here: under forward-mode differentiation an implicit solver
     differentiates its per-step Newton solves, which fails at a rejected step whose Newton
     iteration diverged.
@@ -340,14 +390,19 @@ def fit(
     rss = jnp.sum(r**2)
     has_sigma = all(e.sigma is not None and set(e.sigma) >= set(e.data) for e in experiments)
     s2 = 1.0 if (absolute_sigma and has_sigma) else rss / (n_data - len(names))
-    cov = s2 * jnp.linalg.pinv(J.T @ J)
+    cov, determined = _covariance(J, theta, s2, rank_rtol)
     stderr = jnp.sqrt(jnp.diag(cov))
+    lost = [n for n, d in zip(names, determined) if not d]
+    if lost:
+        message += (f"; the data do not determine {', '.join(lost)} (standard error "
+                    "infinite)")
     return FitResult(
         model=fitted,
         names=names,
         values={n: theta[i] for i, n in enumerate(names)},
         stderr={n: stderr[i] for i, n in enumerate(names)},
         covariance=cov,
+        determined={n: bool(d) for n, d in zip(names, determined)},
         cost=0.5 * rss,
         residuals=r,
         n_data=n_data,
@@ -356,6 +411,28 @@ def fit(
         method=method,
         message=message,
     )
+
+
+def _covariance(J, theta, s2, rank_rtol):
+    """``s^2 (J^T J)^+`` on the determined subspace, infinite variance along the rest."""
+    scale = np.where(np.asarray(theta) != 0, np.abs(np.asarray(theta)), 1.0)
+    Js = np.asarray(J) * scale
+    if not np.all(np.isfinite(Js)):
+        p = Js.shape[1]
+        return jnp.full((p, p), jnp.inf), [False] * p
+    _, sv, vt = np.linalg.svd(Js, full_matrices=False)
+    keep = sv > rank_rtol * (sv[0] if sv.size and sv[0] > 0 else 1.0)
+    null = vt[~keep]
+    # a parameter is undetermined if a null direction moves it by more than round-off
+    determined = [bool(np.all(np.abs(null[:, i]) < 1e-6)) for i in range(Js.shape[1])]
+    v = vt[keep].T
+    cov = (v / sv[keep] ** 2) @ v.T * float(s2)
+    cov = cov * np.outer(scale, scale)
+    for i, d in enumerate(determined):
+        if not d:
+            cov[i, :] = cov[:, i] = np.nan  # no correlation with an undetermined one
+            cov[i, i] = np.inf
+    return jnp.asarray(cov), determined
 
 
 def fit_loss(model: AbstractMaterial, experiments, params: Sequence[str], values, *,

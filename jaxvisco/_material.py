@@ -34,7 +34,15 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
-from ._validate import as_param, check
+from ._validate import as_param, check, trusted
+
+
+def _built(cls, *fields):
+    """A law rebuilt from a material's checked fields (see :func:`jaxvisco._validate.trusted`)."""
+    with trusted():
+        return cls(*fields)
+
+_SQRT3 = 3.0**0.5
 
 
 def _eye():
@@ -71,7 +79,7 @@ class NeoHookean(AbstractEnergy, strict=True):
 
     def __init__(self, G: ArrayLike):
         self.G = as_param(G, "G")
-        check("G", self.G, lower=0.0, lower_open=True)
+        self.G = check("G", self.G, lower=0.0, lower_open=True)
 
     def __call__(self, A):
         return 0.5 * self.G * (jnp.trace(A) - 3.0)
@@ -87,8 +95,8 @@ class MooneyRivlin(AbstractEnergy, strict=True):
     def __init__(self, C1: ArrayLike, C2: ArrayLike):
         self.C1 = as_param(C1, "C1")
         self.C2 = as_param(C2, "C2")
-        check("C1", self.C1, lower=0.0)
-        check("C2", self.C2, lower=0.0)
+        self.C1 = check("C1", self.C1, lower=0.0)
+        self.C2 = check("C2", self.C2, lower=0.0)
         check("C1 + C2", self.C1 + self.C2, lower=0.0, lower_open=True)
 
     def __call__(self, A):
@@ -106,8 +114,9 @@ class Gent(AbstractEnergy, strict=True):
     def __init__(self, G: ArrayLike, L: ArrayLike):
         self.G = as_param(G, "G")
         self.L = as_param(L, "L")
-        check("G", self.G, lower=0.0, lower_open=True)
-        check("L^2", self.L**2, lower=3.0, lower_open=True, hint=" (FENE extensibility)")
+        self.G = check("G", self.G, lower=0.0, lower_open=True)
+        self.L = check("L", self.L, lower=_SQRT3, lower_open=True,
+                       hint=" (FENE extensibility: L^2 > 3)")
 
     def __call__(self, A):
         return 0.5 * self.G * (self.L**2 - 3.0) * jnp.log(_fene_factor(jnp.trace(A), self.L))
@@ -121,7 +130,7 @@ class SecondInvariant(AbstractEnergy, strict=True):
 
     def __init__(self, G: ArrayLike):
         self.G = as_param(G, "G")
-        check("G", self.G, lower=0.0, lower_open=True)
+        self.G = check("G", self.G, lower=0.0, lower_open=True)
 
     def __call__(self, A):
         return 0.5 * self.G * (invariants(A)[1] - 3.0)
@@ -162,7 +171,8 @@ class FENEPRelaxation(AbstractRelaxation, strict=True):
 
     def __init__(self, L: ArrayLike):
         self.L = as_param(L, "L")
-        check("L^2", self.L**2, lower=3.0, lower_open=True, hint=" (FENE extensibility)")
+        self.L = check("L", self.L, lower=_SQRT3, lower_open=True,
+                       hint=" (FENE extensibility: L^2 > 3)")
 
     def __call__(self, A):
         return -(_fene_factor(jnp.trace(A), self.L) * A - _eye())
@@ -175,7 +185,8 @@ class FENECRRelaxation(AbstractRelaxation, strict=True):
 
     def __init__(self, L: ArrayLike):
         self.L = as_param(L, "L")
-        check("L^2", self.L**2, lower=3.0, lower_open=True, hint=" (FENE extensibility)")
+        self.L = check("L", self.L, lower=_SQRT3, lower_open=True,
+                       hint=" (FENE extensibility: L^2 > 3)")
 
     def __call__(self, A):
         return -_fene_factor(jnp.trace(A), self.L) * (A - _eye())
@@ -188,7 +199,7 @@ class GiesekusRelaxation(AbstractRelaxation, strict=True):
 
     def __init__(self, alpha: ArrayLike):
         self.alpha = as_param(alpha, "alpha")
-        check("alpha", self.alpha, lower=0.0, upper=1.0)
+        self.alpha = check("alpha", self.alpha, lower=0.0, upper=1.0)
 
     def __call__(self, A):
         D = A - _eye()
@@ -262,15 +273,15 @@ class AbstractMaterial(eqx.Module):
 
 def _material_params(G, lam, eta_s):
     G, lam, eta_s = as_param(G, "G"), as_param(lam, "lam"), as_param(eta_s, "eta_s")
-    check("G", G, lower=0.0, lower_open=True)
-    check("lam", lam, lower=0.0, lower_open=True, allow_inf=True)
-    check("eta_s", eta_s, lower=0.0)
+    G = check("G", G, lower=0.0, lower_open=True)
+    lam = check("lam", lam, lower=0.0, lower_open=True, allow_inf=True)
+    eta_s = check("eta_s", eta_s, lower=0.0)
     return G, lam, eta_s
 
 
 def _slip(a):
     a = as_param(a, "a")
-    check("a", a, lower=-1.0, upper=1.0, hint=" (slip parameter)")
+    a = check("a", a, lower=-1.0, upper=1.0, hint=" (slip parameter)")
     return a
 
 
@@ -298,10 +309,10 @@ class Material(AbstractMaterial, strict=True):
         self.energy_law = energy
         self.relaxation_law = relaxation
         self.lam = as_param(lam, "lam")
-        check("lam", self.lam, lower=0.0, lower_open=True, allow_inf=True)
+        self.lam = check("lam", self.lam, lower=0.0, lower_open=True, allow_inf=True)
         self.a = _slip(a)
         self.eta_s = as_param(eta_s, "eta_s")
-        check("eta_s", self.eta_s, lower=0.0)
+        self.eta_s = check("eta_s", self.eta_s, lower=0.0)
 
 
 class OldroydB(AbstractMaterial, strict=True):
@@ -317,11 +328,11 @@ class OldroydB(AbstractMaterial, strict=True):
 
     @property
     def energy_law(self):
-        return NeoHookean(self.G)
+        return _built(NeoHookean, self.G)
 
     @property
     def relaxation_law(self):
-        return LinearRelaxation()
+        return _built(LinearRelaxation)
 
     @property
     def a(self):
@@ -341,11 +352,11 @@ class OldroydA(AbstractMaterial, strict=True):
 
     @property
     def energy_law(self):
-        return NeoHookean(self.G)
+        return _built(NeoHookean, self.G)
 
     @property
     def relaxation_law(self):
-        return LinearRelaxation()
+        return _built(LinearRelaxation)
 
     @property
     def a(self):
@@ -363,15 +374,16 @@ class FENEP(AbstractMaterial, strict=True):
     def __init__(self, G, lam, L, eta_s=0.0):
         self.G, self.lam, self.eta_s = _material_params(G, lam, eta_s)
         self.L = as_param(L, "L")
-        check("L^2", self.L**2, lower=3.0, lower_open=True, hint=" (FENE extensibility)")
+        self.L = check("L", self.L, lower=_SQRT3, lower_open=True,
+                       hint=" (FENE extensibility: L^2 > 3)")
 
     @property
     def energy_law(self):
-        return Gent(self.G, self.L)
+        return _built(Gent, self.G, self.L)
 
     @property
     def relaxation_law(self):
-        return FENEPRelaxation(self.L)
+        return _built(FENEPRelaxation, self.L)
 
     @property
     def a(self):
@@ -389,15 +401,16 @@ class FENECR(AbstractMaterial, strict=True):
     def __init__(self, G, lam, L, eta_s=0.0):
         self.G, self.lam, self.eta_s = _material_params(G, lam, eta_s)
         self.L = as_param(L, "L")
-        check("L^2", self.L**2, lower=3.0, lower_open=True, hint=" (FENE extensibility)")
+        self.L = check("L", self.L, lower=_SQRT3, lower_open=True,
+                       hint=" (FENE extensibility: L^2 > 3)")
 
     @property
     def energy_law(self):
-        return Gent(self.G, self.L)
+        return _built(Gent, self.G, self.L)
 
     @property
     def relaxation_law(self):
-        return FENECRRelaxation(self.L)
+        return _built(FENECRRelaxation, self.L)
 
     @property
     def a(self):
@@ -415,15 +428,15 @@ class Giesekus(AbstractMaterial, strict=True):
     def __init__(self, G, lam, alpha, eta_s=0.0):
         self.G, self.lam, self.eta_s = _material_params(G, lam, eta_s)
         self.alpha = as_param(alpha, "alpha")
-        check("alpha", self.alpha, lower=0.0, upper=1.0)
+        self.alpha = check("alpha", self.alpha, lower=0.0, upper=1.0)
 
     @property
     def energy_law(self):
-        return NeoHookean(self.G)
+        return _built(NeoHookean, self.G)
 
     @property
     def relaxation_law(self):
-        return GiesekusRelaxation(self.alpha)
+        return _built(GiesekusRelaxation, self.alpha)
 
     @property
     def a(self):
@@ -445,11 +458,11 @@ class JohnsonSegalman(AbstractMaterial, strict=True):
 
     @property
     def energy_law(self):
-        return NeoHookean(self.G)
+        return _built(NeoHookean, self.G)
 
     @property
     def relaxation_law(self):
-        return LinearRelaxation()
+        return _built(LinearRelaxation)
 
 
 class _NoEnergy(AbstractEnergy, strict=True):
@@ -465,7 +478,7 @@ class Newtonian(AbstractMaterial, strict=True):
 
     def __init__(self, eta_s):
         self.eta_s = as_param(eta_s, "eta_s")
-        check("eta_s", self.eta_s, lower=0.0)
+        self.eta_s = check("eta_s", self.eta_s, lower=0.0)
 
     @property
     def energy_law(self):
@@ -473,7 +486,7 @@ class Newtonian(AbstractMaterial, strict=True):
 
     @property
     def relaxation_law(self):
-        return LinearRelaxation()
+        return _built(LinearRelaxation)
 
     @property
     def lam(self):

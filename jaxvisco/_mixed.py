@@ -382,8 +382,8 @@ def collapse_mixed(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int =
                    steady_speed: float = 1e-6, max_skew: float = 50.0,
                    snapshot_every: int = 50, newton: dict | None = None,
                    reuse_factors: bool = True, checkpoint=None,
-                   checkpoint_every: float = 120.0, resume=None,
-                   progress=None) -> Collapse:
+                   checkpoint_every: float = 30.0, resume=None,
+                   progress=None, **run_options) -> Collapse:
     """Run the thread scene from rest (eq. h0) with method II (see the module docstring):
     the same options, outputs and statuses as :func:`jaxvisco.collapse` (method I), and the
     status ``singular-map`` when the mapping of eq. mapping1 can no longer represent the
@@ -395,7 +395,6 @@ def collapse_mixed(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int =
                     ("rtol", rtol), ("dt_max", dt_max), ("max_skew", max_skew)):
         if v is not None:
             check(name, v, lower=0.0, lower_open=True)
-    check("snapshot_every", snapshot_every, lower=1)
     scene = MixedScene(material, n_xi=n_xi, n_eta=n_eta, eps=eps)
     structure = scene.structure()
     args = (material, jnp.asarray(scene.eps))
@@ -416,7 +415,8 @@ def collapse_mixed(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int =
                  rtol=rtol, atol=atol, h_break=h_break, steady_speed=steady_speed,
                  snapshot_every=snapshot_every, newton=newton, reuse_factors=reuse_factors,
                  checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume,
-                 progress=progress, events=singular, scene=scene)
+                 progress=progress, events=singular, scene=scene,
+                 material=material, **run_options)
 
 
 def collapse_mixed_fixed(material: AbstractMaterial, *, eps, n_xi: int, n_eta: int,

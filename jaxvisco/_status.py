@@ -11,6 +11,7 @@ class RunStatus(enum.StrEnum):
     STEADY = "steady"  # largest speed below the steady threshold after the thread moved
     BREAKUP = "breakup"  # h_min fell below h_break
     SINGULAR_MAP = "singular-map"  # method II: the mapping can no longer represent the shape
+    INTERRUPTED = "interrupted"  # SIGINT/SIGTERM: stopped after a step, everything saved
     EVENT = "event"  # a user event of the BDF integrator fired (``Run.event`` says which)
     FAILED = "failed"  # Newton failed at the smallest step, or a state stopped being finite
 

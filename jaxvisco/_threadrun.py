@@ -10,8 +10,17 @@ says what the last good state looked like when a run fails; ``events`` are
 ``(predicate(history) -> bool, status, message(t) -> str)`` checked after every step.
 """
 
+import dataclasses
+import json
+import math
 import os
+import signal
+import sys
+import tempfile
+import threading
 import time
+import zipfile
+from pathlib import Path
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -19,6 +28,7 @@ import numpy as np
 
 from . import _bdf
 from ._status import RunStatus
+from ._validate import check
 
 HISTORY = ("t", "h_min", "h_neck", "h_bulge", "volume", "kinetic", "elastic", "surface",
            "viscous_dissipation", "polymer_dissipation", "max_speed", "newton_iterations",
@@ -58,30 +68,193 @@ class Collapse(eqx.Module, strict=True):
     u: np.ndarray
     rejected: int
     columns: tuple = ()
+    record: dict | None = None
 
     def state(self, k: int | None = None):
         """The final state, or snapshot ``k``, with named fields (the scene's ``state``)."""
         return self.scene.state(self.u if k is None else self.snapshots[k])
 
 
+class _Stop(Exception):
+    pass
+
+
+def _number(v):
+    v = float(v)
+    return v if np.isfinite(v) else str(v)  # JSON has no inf/nan
+
+
+def describe_object(obj):
+    """A JSON-ready description of a material or scene: its type and its parameters (scalar
+    arrays as numbers, inf as the string "inf", nested modules as nested descriptions; a
+    scene's grid by its sizes). Two runs of the same physics have equal descriptions."""
+    if isinstance(obj, eqx.Module):
+        out = {"type": type(obj).__name__}
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            if f.name == "grid":
+                out["n_xi"], out["n_eta"] = int(v.n_xi), int(v.n_eta)
+            elif isinstance(v, (eqx.Module, bool, int, float, str)) or np.ndim(v) == 0:
+                out[f.name] = describe_object(v)
+        return out
+    if isinstance(obj, (bool, int, str)) or obj is None:
+        return obj
+    return _number(obj)
+
+
+def run_record(scene, material, **numerics) -> dict:
+    """What a checkpoint must match to be resumed: the package version, the scene (method,
+    grid, eps, carried fields), the material and the time-stepping numerics."""
+    from . import __version__
+
+    return {"version": __version__, "scene": describe_object(scene),
+            "material": describe_object(material),
+            "numerics": {k: describe_object(v) for k, v in sorted(numerics.items())}}
+
+
+def record_mismatch(saved: dict, now: dict) -> list[str]:
+    """The entries (dotted names) in which two run records differ."""
+    out = []
+    for k in sorted(set(saved) | set(now)):
+        a, b = saved.get(k), now.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += [f"{k}.{m}" for m in record_mismatch(a, b)]
+        elif a != b:
+            out.append(k)
+    return out
+
+
+def _lookup(record, dotted):
+    for part in dotted.split("."):
+        record = record.get(part) if isinstance(record, dict) else None
+    return record
+
+
+def read_checkpoint(path) -> dict:
+    """Load a checkpoint into plain arrays; a clear ``ValueError`` if it is unreadable."""
+    try:
+        with np.load(path, allow_pickle=False) as ck:
+            data = {k: ck[k] for k in ck.files}
+        record = json.loads(str(data["record"])) if "record" in data else None
+        for k in ("t", "u", "u_prev", "dt_prev", "history_t", "snapshots", "snapshot_times"):
+            if k not in data:
+                raise KeyError(k)
+    except FileNotFoundError:
+        raise ValueError(f"checkpoint {path} does not exist") from None
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        raise ValueError(f"checkpoint {path} is unreadable (truncated or not a jaxvisco "
+                         f"checkpoint: {type(e).__name__}: {e})") from None
+    data["record"] = record
+    return data
+
+
+def _write_atomic(path: Path, write) -> None:
+    """Write through a uniquely named temporary file in the same folder, then rename."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+class _History:
+    """history.csv written as the run goes: header and the rows so far at the start
+    (atomically), then one appended, flushed row per accepted step."""
+
+    def __init__(self, path, columns, hist):
+        self.path, self.columns = Path(path), columns
+        rows = np.column_stack([np.asarray(hist[k], float) for k in columns]) \
+            if len(hist[columns[0]]) else np.zeros((0, len(columns)))
+
+        def write(tmp):
+            np.savetxt(tmp, rows[np.all(np.isfinite(rows), axis=1)], delimiter=",",
+                       header=",".join(columns), comments="")
+
+        _write_atomic(self.path, write)
+        self.file = open(self.path, "a")  # noqa: SIM115 (held open for the run)
+
+    def append(self, row: dict):
+        vals = [float(row[k]) for k in self.columns]
+        if all(np.isfinite(vals)):
+            self.file.write(",".join(f"{v:.18e}" for v in vals) + "\n")
+            self.file.flush()
+
+    def close(self):
+        self.file.close()
+
+
 def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=HISTORY,
           dt: float, t_end: float, dt_min=None, dt_max=None, rtol=None, atol=1e-6,
-          h_break: float = 0.02, steady_speed: float = 1e-6, snapshot_every: int = 50,
-          newton=None, reuse_factors: bool = True, checkpoint=None,
-          checkpoint_every: float = 120.0, resume=None, progress=None, events=(),
-          scene=None) -> Collapse:
+          h_break: float = 0.02, steady_speed: float = 1e-6, steady_window: float = 1.0,
+          energy_rtol: float | None = 1e-3, snapshot_every: int = 50, newton=None,
+          reuse_factors: bool = True, checkpoint=None, checkpoint_every: float = 30.0,
+          checkpoint_steps: int | None = None, checkpoint_dt: float | None = None,
+          resume=None, history_file=None, max_steps: int = 100_000,
+          handle_signals: bool = False, progress=None, events=(), scene=None,
+          material=None) -> Collapse:
     """Integrate ``residual`` from ``u_init`` with :func:`jaxvisco._bdf.integrate` and keep
-    everything a user needs of the run (see :func:`jaxvisco.collapse` for the options)."""
+    everything a user needs of the run (see :func:`jaxvisco.collapse` for the options).
+
+    Work is never lost: with ``checkpoint`` (a path) the state, the history and the
+    snapshots are written there at the start, every ``checkpoint_every`` seconds of wall
+    time, every ``checkpoint_steps`` steps, every ``checkpoint_dt`` of simulated time, on an
+    interrupt and at the end, each time atomically; ``history_file`` (a path) receives each
+    accepted step's history row as it is computed. The checkpoint records the run (see
+    :func:`run_record`); ``resume`` refuses a checkpoint of another run and names what
+    differs; only ``t_end`` and the output options may change. With ``handle_signals`` (the
+    CLI) SIGINT and SIGTERM end the run after the current step with status ``interrupted``
+    (a second SIGINT aborts at once); without it a ``KeyboardInterrupt`` still saves the
+    checkpoint before it propagates.
+
+    A step is kept only if it passes the time-step error test and, with ``energy_rtol``, the
+    energy test: the free energy ``E = kinetic + elastic + surface`` of a thread with no
+    forcing can only fall (eq. energy balance: dissipation >= 0), so ``E`` rising faster than
+    ``energy_rtol * E(0)`` per unit time stops the run with status ``failed`` at the last
+    state that passed. The default 1e-3 is 4 times the fastest rise of the undamped (Oh = 0)
+    method II collapse at dt = 0.2 on 21 x 7, which is discretisation error; the instability
+    of method I at Oh = 1e-3 crosses it 0.08 time units before the step size collapses
+    (measured rises 4e-3, then 1e-2 to 70 per unit time). ``steady`` needs the largest
+    speed below ``steady_speed`` for
+    ``steady_window`` time units (and at least 5 steps), after it has been 100 times larger.
+    """
+    check("snapshot_every", snapshot_every, lower=1)
+    if int(snapshot_every) != snapshot_every:
+        raise ValueError(f"snapshot_every must be a whole number of steps, got {snapshot_every}")
+    check("checkpoint_every", checkpoint_every, lower=0.0, lower_open=True, allow_inf=True)
+    check("steady_window", steady_window, lower=0.0)
+    check("steady_speed", steady_speed, lower=0.0, lower_open=True)
+    check("max_steps", max_steps, lower=1)
+    for name, v in (("checkpoint_steps", checkpoint_steps), ("checkpoint_dt", checkpoint_dt),
+                    ("energy_rtol", energy_rtol)):
+        if v is not None:
+            check(name, v, lower=0.0, lower_open=True)
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise ValueError(f"t_end must be positive and finite, got {t_end}")
+    record = run_record(scene, material, dt=dt, rtol=rtol, atol=atol, dt_min=dt_min,
+                        dt_max=dt_max, h_break=h_break, newton=json.dumps(newton or {},
+                        sort_keys=True), reuse_factors=reuse_factors,
+                        snapshot_every=int(snapshot_every))
     hist = {k: [] for k in columns}
     previous, t0 = None, 0.0
     nx = np.shape(u_init)[0]
     if resume is not None:
-        ck = np.load(resume)
+        ck = read_checkpoint(resume)
         if tuple(ck["u"].shape) != (nx, block):
             raise ValueError(f"checkpoint {resume} is for another grid or scene "
                              f"(state {ck['u'].shape}, expected {(nx, block)})")
+        if ck["record"] is not None:
+            diff = record_mismatch(ck["record"], record)
+            if diff:
+                raise ValueError(f"checkpoint {resume} is from another run: " + "; ".join(
+                    f"{k} was {_lookup(ck['record'], k)!r}, now {_lookup(record, k)!r}"
+                    for k in diff))
         u_init = jnp.asarray(ck["u"])
         t0 = float(ck["t"])
+        if not t_end > t0:
+            raise ValueError(f"the checkpoint is at t = {t0:.6g}: t_end = {t_end} is not later")
         previous = (ck["u_prev"], float(ck["dt_prev"])) if float(ck["dt_prev"]) > 0 else None
         for k in columns:
             # checkpoints from before a history column existed: NaN for that column
@@ -90,76 +263,152 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
         snaps_t, snaps = list(ck["snapshot_times"]), list(ck["snapshots"])
     else:
         snaps_t, snaps = [t0], [np.asarray(u_init)]
+    bound = dt if rtol is None else dt_max
+    if bound is not None and (t_end - t0) / bound > max_steps * (1 + 1e-12):
+        raise ValueError(f"t_end = {t_end:g} needs {math.ceil((t_end - t0) / bound)} steps of "
+                         f"{bound:g} from t = {t0:g}, more than max_steps = {max_steps}")
     state = {"t": t0, "u": np.asarray(u_init), "u_prev": None if previous is None else
              np.asarray(previous[0]), "dt_prev": 0.0 if previous is None else previous[1],
-             "steps": 0, "saved": time.perf_counter()}
+             "steps": 0, "saved": time.perf_counter(), "saved_t": t0, "saved_step": 0,
+             "stop": None, "below_since": None}
 
-    def record(t, u, it, nf, dtv):
+    def row_of(t, u, it, nf, dtv):
         dg = {k: float(v) for k, v in diagnostics(u, args).items()}
         extra = {"t": t, "newton_iterations": it, "factorizations": nf, "dt": dtv}
-        for k in columns:
-            hist[k].append(extra.get(k, dg.get(k)))
-        return dg
+        return {k: extra.get(k, dg.get(k)) for k in columns}, dg
 
     def save():
         if checkpoint is None:
             return
         extra = {"history_" + k: np.asarray(v, float) for k, v in hist.items()}
         up = state["u_prev"] if state["u_prev"] is not None else state["u"]
-        tmp = str(checkpoint) + ".tmp.npz"
-        np.savez(tmp, t=state["t"], u=state["u"], u_prev=up, dt_prev=state["dt_prev"],
-                 snapshot_times=np.asarray(snaps_t), snapshots=np.stack(snaps), **extra)
-        os.replace(tmp, checkpoint)
-        state["saved"] = time.perf_counter()
 
+        def write(tmp):
+            with open(tmp, "wb") as fh:
+                np.savez(fh, t=state["t"], u=state["u"], u_prev=up, dt_prev=state["dt_prev"],
+                         snapshot_times=np.asarray(snaps_t), snapshots=np.stack(snaps),
+                         record=np.asarray(json.dumps(record)), **extra)
+
+        _write_atomic(Path(checkpoint), write)
+        state["saved"], state["saved_t"] = time.perf_counter(), state["t"]
+        state["saved_step"] = state["steps"]
+
+    energy = lambda r: r["kinetic"] + r["elastic"] + r["surface"]  # noqa: E731
     if resume is None:
-        record(t0, u_init, 0, 0, 0.0)
+        row, _ = row_of(t0, u_init, 0, 0, 0.0)
+        for k in columns:
+            hist[k].append(row[k])
+    e_ref = abs(energy({k: hist[k][0] for k in ("kinetic", "elastic", "surface")}))
+    writer = None if history_file is None else _History(history_file, columns, hist)
+    save()
 
     def on_step(t, u, g, it, nf):
         t = float(t)
+        row, dg = row_of(t, u, it, nf, t - state["t"])
+        if energy_rtol is not None:
+            rise = energy(row) - energy({k: hist[k][-1] for k in row})
+            if rise > energy_rtol * e_ref * row["dt"]:
+                state["stop"] = (RunStatus.FAILED,
+                                 f"the free energy rose at {rise / row['dt']:.3g} per unit time "
+                                 f"(more than energy_rtol = {energy_rtol:g} of E(0) = "
+                                 f"{e_ref:.4g}) in the step to t = {t:.6g}: the discretisation "
+                                 f"is going unstable, and that step was not kept")
+                return
+        for k in columns:
+            hist[k].append(row[k])
+        if writer is not None:
+            writer.append(row)
         state["u_prev"], state["u"] = state["u"], np.asarray(u)
-        state["dt_prev"], state["t"] = t - state["t"], t
+        state["dt_prev"], state["t"] = row["dt"], t
         state["steps"] += 1
-        dg = record(t, u, it, nf, state["dt_prev"])
         if state["steps"] % snapshot_every == 0:
             snaps_t.append(t)
             snaps.append(np.asarray(u))
         if progress is not None:
             progress(t, dg["h_min"], state["dt_prev"], it, dg["max_speed"])
-        if checkpoint is not None and time.perf_counter() - state["saved"] > checkpoint_every:
+        if checkpoint is not None and (
+                time.perf_counter() - state["saved"] > checkpoint_every
+                or (checkpoint_steps and state["steps"] - state["saved_step"] >= checkpoint_steps)
+                or (checkpoint_dt and t - state["saved_t"] >= checkpoint_dt * (1 - 1e-9))):
             save()
+        if interrupted["signal"] is not None:
+            state["stop"] = (RunStatus.INTERRUPTED,
+                             f"interrupted by {interrupted['signal']} at t = {t:.6g}")
+
+    def steady(H):
+        v, t = H["max_speed"], H["t"]
+        if v[-1] >= steady_speed:
+            state["below_since"] = None
+            return False
+        if state["below_since"] is None:
+            # the first time below the threshold since the last time above it
+            k = len(v) - 1
+            while k > 0 and v[k - 1] < steady_speed:
+                k -= 1
+            state["below_since"] = k
+        k = state["below_since"]
+        return (len(v) - k >= 5 and t[-1] - t[k] >= steady_window
+                and max(v) > 100 * steady_speed)
 
     stops = [(lambda H: H["h_min"][-1] < h_break, RunStatus.BREAKUP,
               lambda t: f"h_min < {h_break} at t = {t:.6g}"),
-             (lambda H: len(H["max_speed"]) > 10 and H["max_speed"][-1] < steady_speed
-              and max(H["max_speed"]) > 100 * steady_speed, RunStatus.STEADY,
-              lambda t: f"max speed < {steady_speed} at t = {t:.6g}"), *events]
-    predicates = [lambda t, u, g, f=f: bool(f(hist)) for f, _, _ in stops]
+             (steady, RunStatus.STEADY,
+              lambda t: f"max speed < {steady_speed} since t = "
+                        f"{hist['t'][state['below_since']]:.6g} (window {steady_window:g}) "
+                        f"at t = {t:.6g}"), *events]
+    predicates = [lambda t, u, g: state["stop"] is not None]
+    predicates += [lambda t, u, g, f=f: state["stop"] is None and bool(f(hist))
+                   for f, _, _ in stops]
+
+    interrupted = {"signal": None}
+    old = {}
+    if handle_signals and threading.current_thread() is threading.main_thread():
+        def handler(signum, frame):
+            if interrupted["signal"] is not None:
+                raise KeyboardInterrupt
+            interrupted["signal"] = signal.Signals(signum).name
+            print(f"  {interrupted['signal']}: stopping after this step and saving "
+                  f"(again to abort)", file=sys.stderr, flush=True)
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, handler)
 
     t_start = time.perf_counter()
     # chord Newton inside a step, starting from the last step's factors; no implicit-function
     # step (a run of the driver is not differentiated)
     newton = {"chord": True, "implicit": False, **(newton or {})}
-    run = _bdf.integrate(residual, u_init, jnp.zeros((0,)), args, t0=t0, t_end=t_end,
-                         dt0=dt, dt_min=dt * 1e-3 if dt_min is None else dt_min,
-                         dt_max=dt_max, rtol=rtol, atol=atol, events=predicates,
-                         newton=newton, on_step=on_step, reuse_factors=reuse_factors,
-                         previous=previous)
+    try:
+        run = _bdf.integrate(residual, u_init, jnp.zeros((0,)), args, t0=t0, t_end=t_end,
+                             dt0=dt, dt_min=dt * 1e-3 if dt_min is None else dt_min,
+                             dt_max=dt_max, rtol=rtol, atol=atol, events=predicates,
+                             newton=newton, on_step=on_step, reuse_factors=reuse_factors,
+                             previous=previous, max_steps=max_steps)
+    except KeyboardInterrupt:
+        save()
+        raise
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        if writer is not None:
+            writer.close()
     status, message = run.status, run.message
     if status == RunStatus.EVENT:
-        _, status, say = stops[run.event]
-        message = say(run.t[-1])
+        if run.event == 0:
+            status, message = state["stop"]
+        else:
+            _, status, say = stops[run.event - 1]
+            message = say(state["t"])
     if status == RunStatus.FAILED:
-        message = f"{message}; {describe(np.asarray(run.u[-1]), hist)}"
-    if snaps_t[-1] != float(run.t[-1]):
-        snaps_t.append(float(run.t[-1]))
-        snaps.append(np.asarray(run.u[-1]))
+        message = f"{message}; {describe(state['u'], hist)}"
+    if snaps_t[-1] != state["t"]:
+        snaps_t.append(state["t"])
+        snaps.append(state["u"])
     save()
     return Collapse(history={k: np.asarray(v, float) for k, v in hist.items()},
                     snapshot_times=np.asarray(snaps_t), snapshots=np.stack(snaps),
                     status=status, message=message, wall_time=time.perf_counter() - t_start,
-                    scene=scene, u=np.asarray(run.u[-1]), rejected=run.rejected,
-                    columns=tuple(columns))
+                    scene=scene, u=state["u"], rejected=run.rejected,
+                    columns=tuple(columns), record=record)
 
 
 def pinch_text(hist) -> tuple[str, float]:

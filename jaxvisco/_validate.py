@@ -1,7 +1,10 @@
 """Parameter checks that run at construction, eagerly, before any compilation."""
 
+import contextlib
 import math
+import threading
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -26,12 +29,43 @@ def _concrete(value):
     return float(np.asarray(value))
 
 
+_trust = threading.local()
+
+
+@contextlib.contextmanager
+def trusted():
+    """Build objects from values that were checked already (a material's energy and
+    relaxation laws, rebuilt from its fields inside traced code) without checking again: no
+    ``error_if`` in the hot residual."""
+    before = getattr(_trust, "on", False)
+    _trust.on = True
+    try:
+        yield
+    finally:
+        _trust.on = before
+
+
 def check(name: str, value, *, lower=None, upper=None, lower_open=False, upper_open=False,
-          allow_inf=False, hint: str = "") -> None:
-    """Check ``lower (<|<=) value (<|<=) upper`` for a concrete value; skip tracers."""
+          allow_inf=False, hint: str = ""):
+    """Check ``lower (<|<=) value (<|<=) upper`` and return ``value``.
+
+    A concrete value is checked now (``ValueError``). A traced value (a parameter under
+    ``jit``/``vmap``/``grad``) is returned wrapped in ``equinox.error_if``, so the same
+    condition raises when the compiled code runs; use the returned value."""
+    if getattr(_trust, "on", False):
+        return value
+    lo = "" if lower is None else f"{lower:g} {'<' if lower_open else '<='} "
+    hi = "" if upper is None else f" {'<' if upper_open else '<='} {upper:g}"
     v = _concrete(value)
     if v is None:
-        return
+        x = jnp.asarray(value)
+        bad = jnp.isnan(x) if allow_inf else ~jnp.isfinite(x)
+        if lower is not None:
+            bad = bad | ((x <= lower) if lower_open else (x < lower))
+        if upper is not None:
+            bad = bad | ((x >= upper) if upper_open else (x > upper))
+        return eqx.error_if(value, bad, f"{name} must satisfy {lo}{name}{hi}{hint} "
+                                        f"(checked inside jit)")
     if math.isnan(v) or (math.isinf(v) and not allow_inf):
         raise ValueError(f"{name} must be finite, got {v}{hint}")
     bad = False
@@ -40,6 +74,5 @@ def check(name: str, value, *, lower=None, upper=None, lower_open=False, upper_o
     if upper is not None:
         bad |= v >= upper if upper_open else v > upper
     if bad:
-        lo = "" if lower is None else f"{lower} {'<' if lower_open else '<='} "
-        hi = "" if upper is None else f" {'<' if upper_open else '<='} {upper}"
         raise ValueError(f"{name} must satisfy {lo}{name}{hi}, got {v}{hint}")
+    return value

@@ -144,10 +144,7 @@ def test_cli_collapse_writes_outputs_and_resumes(tmp_path, capsys):
     assert hist.shape[0] == 6 and np.all(np.isfinite(hist))
     assert (out / "h_min.png").exists() and (out / "stress.png").exists()
     # resume to a later time: the continued history extends the saved one exactly
-    saved = json.loads((out / "arguments.json").read_text())
-    saved["t_end"] = 2.0
-    (out / "arguments.json").write_text(json.dumps(saved))
-    assert cli(["collapse", "--resume", str(out)]) == 0
+    assert cli(["collapse", "--resume", str(out), "--t-end", "2.0"]) == 0
     hist2 = np.loadtxt(out / "history.csv", delimiter=",", skiprows=1)
     np.testing.assert_array_equal(hist2[:6], hist)
     full = tmp_path / "full"
