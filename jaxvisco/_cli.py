@@ -230,9 +230,13 @@ def read_csv(path: Path, protocol: str) -> tuple[np.ndarray, dict]:
     if len(header) < 2:
         raise CLIError(f"{path}: no observable columns after {xname!r}")
     for h in header[1:]:
-        if h not in observables:
+        base = h[:-4] if h.endswith("_err") else h
+        if base not in observables:
             raise CLIError(f"{path}: column {h!r} is not an observable of {protocol!r} "
-                           f"(expected any of {', '.join(observables)})")
+                           f"(expected any of {', '.join(observables)}, or NAME_err for "
+                           f"its standard deviations)")
+        if h.endswith("_err") and base not in header:
+            raise CLIError(f"{path}: column {h!r} has no column {base!r} to go with")
     if len(set(header)) != len(header):
         raise CLIError(f"{path}: a column name appears twice")
     rows = []
@@ -254,6 +258,13 @@ def read_csv(path: Path, protocol: str) -> tuple[np.ndarray, dict]:
     return data[:, 0], {h: data[:, j] for j, h in enumerate(header) if j > 0}
 
 
+def split_errors(columns: dict) -> tuple[dict, dict | None]:
+    """``{name: values}`` and ``{name: standard deviations}`` from the ``NAME_err`` columns."""
+    data = {k: v for k, v in columns.items() if not k.endswith("_err")}
+    sigma = {k[:-4]: v for k, v in columns.items() if k.endswith("_err")}
+    return data, sigma or None
+
+
 def _build_model(name, values):
     import jaxvisco
 
@@ -261,13 +272,60 @@ def _build_model(name, values):
     return getattr(jaxvisco, cls_name)(**{f: values[f] for f in fields})
 
 
-def cmd_fit(args) -> int:
+PROTOCOL_OPTIONS = {"startup-shear": ("rate",), "startup-extension": ("rate",),
+                    "step-strain": ("strain",), "caber": ("gamma", "R0")}
+
+
+def _experiment(path: Path, protocol: str, options: dict, where: str):
+    """One experiment from a data file, its protocol and its conditions."""
     import jaxvisco
 
     from ._fit import PROTOCOLS
 
-    if args.protocol not in PROTOCOLS:
-        raise CLIError(f"unknown protocol {args.protocol!r}; choose from {', '.join(PROTOCOLS)}")
+    if protocol not in PROTOCOLS:
+        raise CLIError(f"{where}: unknown protocol {protocol!r}; choose from "
+                       f"{', '.join(PROTOCOLS)}")
+    allowed = PROTOCOL_OPTIONS.get(protocol, ())
+    for k in options:
+        if k not in allowed:
+            raise CLIError(f"{where}: {k} does not apply to protocol {protocol}"
+                           + (f" (it takes {', '.join(allowed)})" if allowed else ""))
+    for k in PROTOCOL_OPTIONS.get(protocol, ()):
+        if k in ("rate", "strain"):
+            if k not in options:
+                raise CLIError(f"{where}: protocol {protocol} needs {k}")
+            if options[k] == 0 or not math.isfinite(options[k]):
+                raise CLIError(f"{where}: {k} = {options[k]:g} is no {protocol} test")
+        elif k in options and not (math.isfinite(options[k]) and options[k] > 0):
+            raise CLIError(f"{where}: {k} must be positive and finite")
+    x, columns = read_csv(path, protocol)
+    data, sigma = split_errors(columns)
+    if not data:
+        raise CLIError(f"{path}: no observable columns, only errors")
+    try:
+        return jaxvisco.Experiment(protocol, x, data, sigma=sigma, **options)
+    except ValueError as e:
+        raise CLIError(f"{path}: {e}") from None
+
+
+def _data_spec(spec: str):
+    """``PATH:PROTOCOL[:name=value,...]`` -> (path, protocol, options)."""
+    parts = spec.split(":")
+    if len(parts) < 2 or not parts[0] or not parts[1]:
+        raise CLIError(f"--data {spec}: expected PATH:PROTOCOL[:name=value,...]")
+    options = _assignments(":".join(parts[2:]), f"--data {spec}") if len(parts) > 2 else {}
+    return Path(parts[0]), parts[1], options
+
+
+def _json_number(v):
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def cmd_fit(args) -> int:
+    import jaxvisco
+
+    given = getattr(args, "_given", set())
     if args.model not in MODELS:
         raise CLIError(f"unknown model {args.model!r}; choose from {', '.join(MODELS)}")
     fields = MODELS[args.model][1]
@@ -295,45 +353,57 @@ def cmd_fit(args) -> int:
         if "eta_s" in names:
             raise CLIError(f"{args.model} has no solvent: fit oldroyd-b/oldroyd-a instead")
         values["eta_s"] = 0.0
-
     for flag, target in (("--json", args.json), ("--plot", args.plot)):
         if target:
             _check_target(Path(target), flag)
-    x, data = read_csv(Path(args.data), args.protocol)
-    options = {}
-    if args.protocol in ("startup-shear", "startup-extension"):
-        if args.rate is None:
-            raise CLIError(f"protocol {args.protocol} needs --rate")
-        if args.rate == 0:
-            raise CLIError("--rate 0 is no start-up test (the stress stays 0)")
-        options["rate"] = args.rate
-    if args.protocol == "step-strain":
-        if args.strain is None:
-            raise CLIError("protocol step-strain needs --strain")
-        if args.strain == 0:
-            raise CLIError("--strain 0 is no step-strain test (the stress stays 0)")
-        options["strain"] = args.strain
-    for flag in ("rate", "strain", "gamma", "R0"):
-        if flag in getattr(args, "_given", set()) and flag not in {
-                "startup-shear": ("rate",), "startup-extension": ("rate",),
-                "step-strain": ("strain",), "caber": ("gamma", "R0")}.get(args.protocol, ()):
-            raise CLIError(f"--{flag} does not apply to --protocol {args.protocol}")
-    if args.protocol == "caber":
-        options.update(gamma=args.gamma, R0=args.R0)
+
+    # the data: one file with --protocol and its flags, or repeated --data specs
+    if args.datasets and args.data:
+        raise CLIError("give the data either as one file with --protocol or as --data "
+                       "PATH:PROTOCOL[:...] options, not both")
+    if args.datasets:
+        for flag in ("protocol", "rate", "strain", "gamma", "R0"):
+            if flag in given:
+                raise CLIError(f"--{flag} belongs to the single-file form; with --data give "
+                               f"the conditions in the spec (PATH:PROTOCOL:rate=1)")
+        specs = [_data_spec(s) for s in args.datasets]
+    else:
+        if not args.data:
+            raise CLIError("no data: give a CSV file with --protocol, or --data "
+                           "PATH:PROTOCOL[:name=value,...]")
+        if not args.protocol:
+            raise CLIError("the single-file form needs --protocol")
+        allowed = PROTOCOL_OPTIONS.get(args.protocol, ())
+        for flag in ("rate", "strain", "gamma", "R0"):
+            if flag in given and flag not in allowed:
+                raise CLIError(f"--{flag} does not apply to --protocol {args.protocol}")
+        options = {}
+        for flag in allowed:
+            v = getattr(args, flag)
+            if v is None:
+                raise CLIError(f"protocol {args.protocol} needs --{flag}")
+            if v == 0:
+                raise CLIError(f"--{flag} 0 is no {args.protocol} test (the stress stays 0)")
+            options[flag] = v
+        specs = [(Path(args.data), args.protocol, options)]
+    exps = [_experiment(path, protocol, options,
+                        f"--data {path}:{protocol}" if args.datasets else f"--protocol {protocol}")
+            for path, protocol, options in specs]
     try:
         model = _build_model(args.model, values)
-        exp = jaxvisco.Experiment(args.protocol, x, data, **options)
     except ValueError as e:
-        raise CLIError(f"{args.data}: {e}" if "must" in str(e) or "repeated" in str(e)
-                       or "beyond" in str(e) or "measures" in str(e) else str(e)) from None
+        raise CLIError(str(e)) from None
 
-    print(f"jaxvisco fit: {args.model}, {args.protocol}: compiling and fitting ...", flush=True)
+    what = ", ".join(e.protocol for e in exps)
+    print(f"jaxvisco fit: {args.model}, {what}: compiling and fitting ...", flush=True)
     t0 = time.perf_counter()
-    res = jaxvisco.fit(model, exp, names, method=args.method, max_steps=args.max_steps)
+    res = jaxvisco.fit(model, exps, names, method=args.method, max_steps=args.max_steps)
     wall = time.perf_counter() - t0
     dof = res.n_data - len(names)
-    print(f"jaxvisco fit: {args.model}, {args.protocol}, {res.n_data} data points, "
-          f"{dof} degrees of freedom, {int(res.steps)} steps, {wall:.1f} s: {res.message}")
+    print(f"jaxvisco fit: {args.model}, {what}, {res.n_data} data points, {dof} degrees of "
+          f"freedom, {int(res.steps)} steps, {wall:.1f} s: {res.message}")
+    print(f"  chi2_red = {float(res.chi2_red):.4g}, AIC = {float(res.aic):.4g}, "
+          f"BIC = {float(res.bic):.4g}")
     print(f"  {'parameter':<10} {'value':>14} {'std. error':>12} {'rel.':>8}")
     out = {}
     for n in names:
@@ -347,31 +417,62 @@ def cmd_fit(args) -> int:
         out[n] = {"value": v, "stderr": e, "determined": True}
     for n, v in fixed.items():
         print(f"  {n:<10} {v:>14.6g} {'(fixed)':>12}")
+    corr = np.asarray(res.correlation)
+    if len(names) > 1:
+        print("  correlation: " + "; ".join(
+            f"{names[i]}-{names[j]} {corr[i, j]:+.3f}" for i in range(len(names))
+            for j in range(i + 1, len(names)) if np.isfinite(corr[i, j])))
+    residuals, k = [], 0
+    r = np.asarray(res.residuals)
+    for (path, protocol, _), e in zip(specs, exps):
+        per = {}
+        for name, y in e.data.items():
+            per[name] = [_json_number(v) for v in r[k:k + y.size]]
+            k += y.size
+        residuals.append({"file": str(path), "protocol": protocol, "residuals": per})
     summary = {
         "model": args.model,
-        "protocol": args.protocol,
-        "options": options,
+        "experiments": [{"file": str(path), "protocol": protocol, "options": options,
+                         "n_data": int(sum(y.size for y in e.data.values())),
+                         "errors_given": e.sigma is not None}
+                        for (path, protocol, options), e in zip(specs, exps)],
         "parameters": out,
         "fixed": fixed,
+        "correlation": {"names": names,
+                        "matrix": [[_json_number(v) for v in row] for row in corr]},
+        "chi2_red": _json_number(res.chi2_red), "aic": _json_number(res.aic),
+        "bic": _json_number(res.bic),
         "cost": float(res.cost),
         "n_data": res.n_data,
         "converged": bool(res.converged),
         "message": res.message,
         "steps": int(res.steps),
         "wall_time_s": wall,
+        "residuals": residuals,
     }
+    if len(specs) == 1:  # the single-file form's keys, kept for scripts
+        summary["protocol"], summary["options"] = specs[0][1], specs[0][2]
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         _write_json(Path(args.json), summary)
         print(f"  wrote {args.json}")
     plot = args.plot or (str(Path(args.json).with_suffix(".png")) if args.json else None)
     if plot:
-        _plot_fit(res.model, exp, plot)
+        _plot_fit(res.model, exps, plot)
         print(f"  wrote {plot}")
     return 0 if bool(res.converged) and all(res.determined.values()) else 3
 
 
-def _plot_fit(model, exp, path):
+LOG_PROTOCOLS = ("steady-shear", "steady-extension", "saos")
+LABELS = {"sigma_xy": "shear stress sigma_xy", "n1": "N1", "n2": "N2", "eta": "viscosity eta",
+          "g_storage": "G'", "g_loss": "G''", "eta_e": "extensional viscosity eta_e",
+          "modulus": "relaxation modulus G(t)", "radius": "radius R(t)",
+          "t": "time t", "rate": "rate", "omega": "angular frequency omega"}
+
+
+def _plot_fit(model, exps, path):
+    """One panel per experiment: data as points and the fit as a line of the same colour,
+    log axes where the data are log-spaced, and the residuals underneath."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -379,24 +480,37 @@ def _plot_fit(model, exp, path):
 
     from ._fit import Experiment, predict
 
-    x = np.asarray(exp.x)
-    if exp.protocol in ("steady-shear", "steady-extension", "saos"):
-        fine = np.geomspace(x.min(), x.max(), 100)
-    else:
-        fine = np.linspace(x.min(), x.max(), 200)
-    dense = Experiment(exp.protocol, fine, {k: np.zeros_like(fine) for k in exp.data},
-                       **exp.options)
-    pred = predict(model, dense)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for name, y in exp.data.items():
-        (line,) = ax.plot(fine, np.asarray(pred[name]), label=f"{name} (fit)")
-        ax.plot(x, np.asarray(y), "o", ms=4, color=line.get_color(), label=f"{name} (data)")
-    if exp.protocol in ("steady-shear", "steady-extension", "saos"):
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-    ax.set_xlabel({"t": "t", "rate": "rate", "omega": "omega"}[exp_xname(exp)])
-    ax.legend()
-    ax.set_title(f"{type(model).__name__}: {exp.protocol}")
+    fig, axes = plt.subplots(2, len(exps), figsize=(5 * len(exps), 5.5), squeeze=False,
+                             gridspec_kw={"height_ratios": [3, 1]}, sharex="col")
+    for e, ax, rax in zip(exps, axes[0], axes[1]):
+        x = np.asarray(e.x)
+        positive = np.all(x > 0)
+        logx = positive and (e.protocol in LOG_PROTOCOLS
+                             or (x.size > 2 and x.max() / x.min() > 100))
+        fine = np.geomspace(x.min(), x.max(), 200) if logx else np.linspace(x.min(), x.max(),
+                                                                             200)
+        dense = Experiment(e.protocol, fine, {k: np.zeros_like(fine) for k in e.data},
+                           **e.options)
+        pred = predict(model, dense)
+        at = predict(model, e)
+        for name, y in e.data.items():
+            y = np.asarray(y)
+            (line,) = ax.plot(fine, np.asarray(pred[name]), label=f"{LABELS[name]} (fit)")
+            ax.plot(x, y, "o", ms=4, color=line.get_color(), label=f"{LABELS[name]} (data)")
+            scale = np.sqrt(np.mean(y**2)) or 1.0
+            rax.plot(x, (np.asarray(at[name]) - y) / scale, "o", ms=3, color=line.get_color())
+        if logx:
+            ax.set_xscale("log")
+        if e.protocol in LOG_PROTOCOLS and all(np.all(np.asarray(y) > 0)
+                                               for y in e.data.values()):
+            ax.set_yscale("log")
+        rax.axhline(0.0, color="0.5", lw=0.8)
+        rax.set_xlabel(LABELS[exp_xname(e)])
+        rax.set_ylabel("residual / rms")
+        ax.set_ylabel(", ".join(LABELS[n] for n in e.data))
+        ax.set_title(f"{e.protocol}" + "".join(f", {k} = {v:g}" for k, v in e.options.items()))
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{type(model).__name__} fit")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -743,9 +857,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--overwrite", **overwrite)
     r.set_defaults(func=cmd_rheometry)
 
-    f = command("fit", help="fit material parameters to a CSV data file")
-    f.add_argument("data", help="CSV: header row; first column t, rate or omega")
-    f.add_argument("--protocol", required=True,
+    f = command("fit", help="fit material parameters to one or several CSV data files")
+    f.add_argument("data", nargs="?",
+                   help="CSV: header row; first column t, rate or omega (with --protocol)")
+    f.add_argument("--data", dest="datasets", action="append", metavar="PATH:PROTOCOL[:k=v]",
+                   help="a data set of a joint fit, with its protocol and conditions, e.g. "
+                        "s1.csv:startup-shear:rate=1 (repeat for several); a column "
+                        "NAME_err gives per-point standard deviations")
+    f.add_argument("--protocol",
                    help="steady-shear, startup-shear, saos, startup-extension, "
                         "steady-extension, step-strain or caber")
     f.add_argument("--model", required=True, help=", ".join(MODELS))

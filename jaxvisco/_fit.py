@@ -209,7 +209,13 @@ class FitResult(eqx.Module, strict=True):
     ``model`` carries the fitted values; ``values`` and ``stderr`` map each fitted name to
     its estimate and standard error; ``covariance`` is in the order of ``names``; ``cost`` is
     ``sum r^2 / 2`` at the optimum; ``converged`` says whether the optimiser met its tolerance
-    and every data point has a prediction; ``message`` says why not.
+    and every data point has a prediction; ``message`` says why not. ``determined[name]`` is
+    False for a parameter the data do not fix (infinite standard error). ``correlation`` is
+    the correlation matrix (NaN in the rows of undetermined parameters); ``chi2_red`` is
+    ``RSS / (n - p)``; ``aic = n ln(RSS/n) + 2p`` and ``bic = n ln(RSS/n) + p ln n``
+    (Gaussian errors of unknown variance) or, with ``absolute_sigma``, ``RSS + 2p`` and
+    ``RSS + p ln n`` (-2 ln L up to a constant): the smaller, the better the trade of fit
+    against parameters, for models fitted to the same data.
     """
 
     model: AbstractMaterial
@@ -218,6 +224,10 @@ class FitResult(eqx.Module, strict=True):
     stderr: dict
     covariance: Array
     determined: dict
+    correlation: Array
+    chi2_red: Array
+    aic: Array
+    bic: Array
     cost: Array
     residuals: Array
     n_data: int = eqx.field(static=True)
@@ -392,6 +402,15 @@ def fit(
     s2 = 1.0 if (absolute_sigma and has_sigma) else rss / (n_data - len(names))
     cov, determined = _covariance(J, theta, s2, rank_rtol)
     stderr = jnp.sqrt(jnp.diag(cov))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sd = np.sqrt(np.diag(np.asarray(cov)))
+        correlation = np.asarray(cov) / np.outer(sd, sd)
+    n_p = len(names)
+    if absolute_sigma and has_sigma:
+        aic, bic = rss + 2 * n_p, rss + n_p * np.log(n_data)
+    else:
+        aic = n_data * jnp.log(rss / n_data) + 2 * n_p
+        bic = n_data * jnp.log(rss / n_data) + n_p * np.log(n_data)
     lost = [n for n, d in zip(names, determined) if not d]
     if lost:
         message += (f"; the data do not determine {', '.join(lost)} (standard error "
@@ -403,6 +422,10 @@ def fit(
         stderr={n: stderr[i] for i, n in enumerate(names)},
         covariance=cov,
         determined={n: bool(d) for n, d in zip(names, determined)},
+        correlation=jnp.asarray(correlation),
+        chi2_red=rss / (n_data - n_p),
+        aic=jnp.asarray(aic),
+        bic=jnp.asarray(bic),
         cost=0.5 * rss,
         residuals=r,
         n_data=n_data,

@@ -34,7 +34,7 @@ from ._kinematics import (
     stiff_solver,
 )
 from ._material import AbstractMaterial
-from ._validate import _concrete
+from ._validate import _concrete, check
 
 _IU = np.triu_indices(3)
 
@@ -80,6 +80,10 @@ def _check_times(ts):
 
 
 def _scalar(x, name):
+    """A finite scalar option (a rate, a strain); a traced one (``vmap``/``grad`` over the
+    rate) passes on, checked inside the compiled code."""
+    if isinstance(x, jax.core.Tracer):
+        return check(name, jnp.asarray(x, jnp.float64))
     v = float(np.asarray(x, dtype=np.float64))
     if not np.isfinite(v):
         raise ValueError(f"{name} must be finite, got {v}")
@@ -318,7 +322,7 @@ def startup_extension(model: AbstractMaterial, rate, ts, *, rtol=1e-9, atol=1e-1
     """Uniaxial extension at constant ``rate`` switched on at ``t = 0`` from rest."""
     _check_model(model)
     rate = _scalar(rate, "rate")
-    if rate == 0:
+    if _concrete(rate) == 0:
         raise ValueError("rate must be nonzero for an extensional viscosity")
     ts = _check_times(ts)
     L = extension_gradient(rate)
@@ -344,7 +348,7 @@ def step_strain(model: AbstractMaterial, strain, ts, *, rtol=1e-9, atol=1e-11,
     A, s = _constant_flow(model, jnp.zeros((3, 3)), ts, A0, rtol, atol, max_steps, adjoint,
                           solver)
     sxy = s[:, 0, 1]
-    modulus = sxy / strain if strain != 0 else jnp.full_like(sxy, jnp.nan)
+    modulus = jnp.where(strain != 0, sxy / jnp.where(strain != 0, strain, 1.0), jnp.nan)
     return StepStrain(t=ts, sigma_xy=sxy, n1=s[:, 0, 0] - s[:, 1, 1],
                       n2=s[:, 1, 1] - s[:, 2, 2], modulus=modulus, A=A)
 

@@ -72,3 +72,116 @@ def test_rheometry_tour(tmp_path, capsys):
     assert ob["eta_0"] == pytest.approx(1.1, rel=1e-8)  # eta_s + G lam
     assert ob["caber_rate_times_3lam"] == pytest.approx(1.0, rel=1e-2)
     assert (tmp_path / "rheometry.png").stat().st_size > 10_000
+
+
+def _saos_csv(path, model, omegas, rel_noise=0.0, seed=0, errors=False):
+    r = rh.saos(model, omegas)
+    rng = np.random.default_rng(seed)
+    gp, gpp = np.asarray(r.g_storage), np.asarray(r.g_loss)
+    cols, header = [omegas, gp * (1 + rel_noise * rng.standard_normal(omegas.size))], \
+        ["omega", "g_storage"]
+    if errors:
+        cols.append(np.maximum(rel_noise, 1e-3) * gp)
+        header.append("g_storage_err")
+    cols.append(gpp * (1 + rel_noise * rng.standard_normal(omegas.size)))
+    header.append("g_loss")
+    _write_csv(path, header, np.column_stack(cols))
+    return path
+
+
+def test_joint_fit_of_several_files_reports_statistics(tmp_path, capsys):
+    """Two SAOS files (two frequency windows, one with a g_storage_err column) fitted
+    jointly: the JSON lists both experiments, the per-experiment residuals, a symmetric
+    correlation matrix with unit diagonal, and chi2_red, AIC, BIC consistent with the
+    residuals (n ln(RSS/n) + 2p and + p ln n)."""
+    truth = jv.OldroydB(2.0, 0.5, eta_s=0.0)
+    a = _saos_csv(tmp_path / "low.csv", truth, np.geomspace(0.01, 1.0, 12), 0.01, 1)
+    b = _saos_csv(tmp_path / "high.csv", truth, np.geomspace(1.0, 100.0, 12), 0.01, 2,
+                  errors=True)
+    out = tmp_path / "fit.json"
+    code = main(["fit", "--data", f"{a}:saos", "--data", f"{b}:saos", "--model", "ucm",
+                 "--fit", "G,lam", "--json", str(out)])
+    printed = capsys.readouterr().out
+    assert code == 0, printed
+    assert "chi2_red" in printed and "correlation: G-lam" in printed
+    s = json.loads(out.read_text())
+    assert [e["file"] for e in s["experiments"]] == [str(a), str(b)]
+    assert [e["errors_given"] for e in s["experiments"]] == [False, True]
+    assert s["n_data"] == 48
+    C = np.array(s["correlation"]["matrix"])
+    np.testing.assert_allclose(C, C.T, atol=1e-12)
+    np.testing.assert_allclose(np.diag(C), 1.0, atol=1e-12)
+    r = np.concatenate([np.concatenate([v for v in e["residuals"].values()])
+                        for e in s["residuals"]])
+    n, p, rss = r.size, 2, float(np.sum(r**2))
+    assert n == 48
+    np.testing.assert_allclose(s["chi2_red"], rss / (n - p), rtol=1e-10)
+    np.testing.assert_allclose(s["aic"], n * np.log(rss / n) + 2 * p, rtol=1e-10)
+    np.testing.assert_allclose(s["bic"], n * np.log(rss / n) + p * np.log(n), rtol=1e-10)
+    for name, value in (("G", 2.0), ("lam", 0.5)):
+        prm = s["parameters"][name]
+        assert prm["determined"] and abs(prm["value"] - value) < 4 * prm["stderr"]
+    assert (tmp_path / "fit.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--data", "{f}"], "expected PATH:PROTOCOL"),
+    (["--data", "{f}:nope"], "unknown protocol 'nope'"),
+    (["--data", "{f}:saos:rate=1"], "rate does not apply to protocol saos"),
+    (["--data", "{f}:startup-shear"], "needs rate"),
+    (["--data", "{f}:startup-shear:rate=0"], "rate = 0"),
+    (["--data", "{f}:saos:rate"], "expected NAME=VALUE"),
+    (["{f}", "--data", "{f}:saos"], "not both"),
+    (["--data", "{f}:saos", "--protocol", "saos"], "--protocol belongs to the single-file"),
+    ([], "no data"),
+    (["{f}"], "needs --protocol"),
+])
+def test_data_specs_are_checked_before_fitting(tmp_path, capsys, argv, match):
+    f = _saos_csv(tmp_path / "saos.csv", jv.OldroydB(1.0, 1.0), np.geomspace(0.1, 10, 5))
+    code = main(["fit", *[a.format(f=f) for a in argv], "--model", "ucm", "--fit", "G"])
+    err = capsys.readouterr().err
+    assert code == 2 and match in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_error_column_needs_its_observable(tmp_path, capsys):
+    f = tmp_path / "bad.csv"
+    _write_csv(f, ["omega", "g_loss", "g_storage_err"], [[1.0, 2.0, 0.1], [2.0, 3.0, 0.1]])
+    assert main(["fit", str(f), "--protocol", "saos", "--model", "ucm", "--fit", "G"]) == 2
+    assert "no column 'g_storage'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_joint_cli_fit_recovers_the_generating_parameters(tmp_path, capsys):
+    """Start-up shear at rates 0.3, 1 and 3 (sigma_xy and N1 with 1% errors given per point)
+    plus SAOS over four decades, generated from Giesekus G = 2, lam = 1.5, alpha = 0.3,
+    eta_s = 0.1, fitted jointly from the CLI: every parameter within 2 standard errors
+    (measured 1.7, 1.7, 1.8 and 0.6 of them)."""
+    truth = jv.Giesekus(2.0, 1.5, 0.3, eta_s=0.1)
+    rng = np.random.default_rng(3)
+    ts = np.linspace(0.1, 8, 30)
+    argv = ["fit"]
+    for rate in (0.3, 1.0, 3.0):
+        r = rh.startup_shear(truth, rate, ts)
+        sx, n1 = np.asarray(r.sigma_xy), np.asarray(r.n1)
+        e1, e2 = 0.01 * np.abs(sx) + 1e-4, 0.01 * np.abs(n1) + 1e-4
+        path = tmp_path / f"startup{rate}.csv"
+        _write_csv(path, ["t", "sigma_xy", "sigma_xy_err", "n1", "n1_err"],
+                   np.column_stack([ts, sx + e1 * rng.standard_normal(ts.size), e1,
+                                    n1 + e2 * rng.standard_normal(ts.size), e2]))
+        argv += ["--data", f"{path}:startup-shear:rate={rate}"]
+    w = np.geomspace(1e-2, 1e2, 25)
+    s = rh.saos(truth, w)
+    gp, gpp = np.asarray(s.g_storage), np.asarray(s.g_loss)
+    path = tmp_path / "saos.csv"
+    _write_csv(path, ["omega", "g_storage", "g_storage_err", "g_loss", "g_loss_err"],
+               np.column_stack([w, gp * (1 + 0.01 * rng.standard_normal(w.size)), 0.01 * gp,
+                                gpp * (1 + 0.01 * rng.standard_normal(w.size)), 0.01 * gpp]))
+    out = tmp_path / "joint.json"
+    code = main(argv + ["--data", f"{path}:saos", "--model", "giesekus",
+                        "--fit", "G,lam,alpha,eta_s", "--json", str(out)])
+    assert code == 0, capsys.readouterr().out
+    res = json.loads(out.read_text())
+    assert abs(res["chi2_red"] - 1) < 0.3  # the given errors are the noise's
+    for name, value in dict(G=2.0, lam=1.5, alpha=0.3, eta_s=0.1).items():
+        prm = res["parameters"][name]
+        assert abs(prm["value"] - value) < 2 * prm["stderr"], (name, prm)

@@ -286,3 +286,15 @@ def test_new_parameter_values_do_not_recompile(monkeypatch):
     first = len(calls)
     rh.startup_shear(jv.Giesekus(2.0, 0.3, 0.6, eta_s=0.0), 1.0, ts)
     assert first > 0 and len(calls) == first
+
+
+def test_protocols_vmap_over_the_rate():
+    """``vmap`` over the rate or strain of a start-up or step test equals the loop."""
+    m = jv.Giesekus(1.0, 1.0, 0.3, 0.1)
+    ts = jnp.linspace(0.0, 3.0, 7)
+    for fn, v, field in ((rh.startup_shear, 1.0, "n1"), (rh.startup_extension, 0.3, "eta_e"),
+                         (rh.step_strain, 0.5, "modulus")):
+        batched = jax.vmap(lambda r, fn=fn, field=field: getattr(fn(m, r, ts), field))(
+            jnp.array([v, 2 * v]))
+        looped = np.stack([getattr(fn(m, r, ts), field) for r in (v, 2 * v)])
+        np.testing.assert_allclose(batched, looped, rtol=1e-12, atol=1e-14)
