@@ -198,8 +198,23 @@ def _assignments(text: str | None, what: str) -> dict:
     return out
 
 
+# units a rheometer export may name, as factors to SI (a frequency in Hz becomes an angular
+# frequency: omega = 2 pi f)
+UNITS = {"": 1.0, "-": 1.0, "1": 1.0, "s": 1.0, "ms": 1e-3, "min": 60.0, "h": 3600.0,
+         "pa": 1.0, "kpa": 1e3, "mpa": 1e6, "gpa": 1e9,
+         "1/s": 1.0, "s-1": 1.0, "s^-1": 1.0, "rad/s": 1.0, "hz": 2 * math.pi,
+         "pa.s": 1.0, "pa s": 1.0, "pa·s": 1.0, "mpa.s": 1e-3, "mpa s": 1e-3, "mpa·s": 1e-3,
+         "m": 1.0, "mm": 1e-3, "um": 1e-6, "µm": 1e-6, "n/m": 1.0, "mn/m": 1e-3}
+
+
 def read_csv(path: Path, protocol: str) -> tuple[np.ndarray, dict]:
-    """Read a data file: a header row, then numbers; first column ``t``/``rate``/``omega``."""
+    """Read a data file: a header row, an optional units row, then numbers; first column
+    ``t``/``rate``/``omega``.
+
+    Comma-, semicolon- or tab-separated (taken from the header line); with semicolons or tabs
+    a decimal comma is read as a point. A units row (``s``, ``Pa``, ``1/s``, ``Hz``, ``mPa.s``,
+    ... see ``UNITS``; empty for none) converts every column to SI. Lines starting with ``#``
+    are comments; a UTF-8 byte-order mark and trailing separators are ignored."""
     from ._fit import PROTOCOLS
 
     xname, _, _, observables = PROTOCOLS[protocol]
@@ -217,13 +232,19 @@ def read_csv(path: Path, protocol: str) -> tuple[np.ndarray, dict]:
     lines = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.startswith("#")]
     if not lines:
         raise CLIError(f"{path}: the file is empty")
-    def cells_of(ln):  # a trailing comma (spreadsheet exports) adds no column
-        cells = [c.strip() for c in ln.split(",")]
+    first = lines[0][1]
+    sep = "\t" if "\t" in first else ";" if ";" in first else ","
+
+    def cells_of(ln):  # a trailing separator (spreadsheet exports) adds no column
+        cells = [c.strip() for c in ln.split(sep)]
         while len(cells) > 1 and cells[-1] == "":
             cells.pop()
         return cells
 
-    header = cells_of(lines[0][1])
+    def number(c):
+        return float(c.replace(",", ".") if sep != "," else c)
+
+    header = cells_of(first)
     if header[0] != xname:
         raise CLIError(f"{path}: the first column must be {xname!r} for protocol {protocol!r}, "
                        f"found {header[0]!r}")
@@ -239,14 +260,32 @@ def read_csv(path: Path, protocol: str) -> tuple[np.ndarray, dict]:
             raise CLIError(f"{path}: column {h!r} has no column {base!r} to go with")
     if len(set(header)) != len(header):
         raise CLIError(f"{path}: a column name appears twice")
+    body = lines[1:]
+    factors = [1.0] * len(header)
+    if body:
+        lineno, ln = body[0]
+        cells = cells_of(ln)
+        try:
+            [number(c) for c in cells]
+            units = None
+        except ValueError:  # not numbers: a units row
+            units = [c.strip("[]() ").lower() for c in cells] + [""] * (len(header) - len(cells))
+        if units is not None:
+            for h, u in zip(header, units):
+                if u not in UNITS:
+                    raise CLIError(f"{path}, line {lineno}: unknown unit {u!r} of column {h!r} "
+                                   f"(known: s, ms, min, Pa, kPa, MPa, 1/s, rad/s, Hz, Pa.s, "
+                                   f"mPa.s, m, mm, um, N/m)")
+            factors = [UNITS[u] for u in units[:len(header)]]
+            body = body[1:]
     rows = []
-    for lineno, ln in lines[1:]:
+    for lineno, ln in body:
         cells = cells_of(ln)
         if len(cells) != len(header):
             raise CLIError(f"{path}, line {lineno}: expected {len(header)} values, "
                            f"found {len(cells)}")
         try:
-            row = [float(c) for c in cells]
+            row = [number(c) * f for c, f in zip(cells, factors)]
         except ValueError:
             raise CLIError(f"{path}, line {lineno}: a value is not a number: {ln!r}") from None
         if not all(math.isfinite(v) for v in row):
@@ -353,7 +392,8 @@ def cmd_fit(args) -> int:
         if "eta_s" in names:
             raise CLIError(f"{args.model} has no solvent: fit oldroyd-b/oldroyd-a instead")
         values["eta_s"] = 0.0
-    for flag, target in (("--json", args.json), ("--plot", args.plot)):
+    to_stdout = args.json == "-"
+    for flag, target in (("--json", None if to_stdout else args.json), ("--plot", args.plot)):
         if target:
             _check_target(Path(target), flag)
 
@@ -389,37 +429,45 @@ def cmd_fit(args) -> int:
     exps = [_experiment(path, protocol, options,
                         f"--data {path}:{protocol}" if args.datasets else f"--protocol {protocol}")
             for path, protocol, options in specs]
+    if args.absolute_sigma:
+        missing = [f"{path}: {n}" for (path, _, _), e in zip(specs, exps) for n in e.data
+                   if e.sigma is None or n not in e.sigma]
+        if missing:
+            raise CLIError("--absolute-sigma needs a NAME_err column for every observable; "
+                           f"none for {', '.join(missing)}")
     try:
         model = _build_model(args.model, values)
     except ValueError as e:
         raise CLIError(str(e)) from None
 
     what = ", ".join(e.protocol for e in exps)
-    print(f"jaxvisco fit: {args.model}, {what}: compiling and fitting ...", flush=True)
+    say = (lambda *a, **k: print(*a, file=sys.stderr, **k)) if to_stdout else print
+    say(f"jaxvisco fit: {args.model}, {what}: compiling and fitting ...", flush=True)
     t0 = time.perf_counter()
-    res = jaxvisco.fit(model, exps, names, method=args.method, max_steps=args.max_steps)
+    res = jaxvisco.fit(model, exps, names, method=args.method, max_steps=args.max_steps,
+                       absolute_sigma=args.absolute_sigma)
     wall = time.perf_counter() - t0
     dof = res.n_data - len(names)
-    print(f"jaxvisco fit: {args.model}, {what}, {res.n_data} data points, {dof} degrees of "
-          f"freedom, {int(res.steps)} steps, {wall:.1f} s: {res.message}")
-    print(f"  chi2_red = {float(res.chi2_red):.4g}, AIC = {float(res.aic):.4g}, "
-          f"BIC = {float(res.bic):.4g}")
-    print(f"  {'parameter':<10} {'value':>14} {'std. error':>12} {'rel.':>8}")
+    say(f"jaxvisco fit: {args.model}, {what}, {res.n_data} data points, {dof} degrees of "
+        f"freedom, {int(res.steps)} steps, {wall:.1f} s: {res.message}")
+    say(f"  chi2_red = {float(res.chi2_red):.4g}, AIC = {float(res.aic):.4g}, "
+        f"BIC = {float(res.bic):.4g}")
+    say(f"  {'parameter':<10} {'value':>14} {'std. error':>12} {'rel.':>8}")
     out = {}
     for n in names:
         v, e = float(res.values[n]), float(res.stderr[n])
         if not res.determined[n]:
-            print(f"  {n:<10} {v:>14.6g} {'undetermined':>12}")
+            say(f"  {n:<10} {v:>14.6g} {'undetermined':>12}")
             out[n] = {"value": v, "stderr": None, "determined": False}
             continue
         rel = e / abs(v) if v != 0 else float("inf")
-        print(f"  {n:<10} {v:>14.6g} {e:>12.3g} {100 * rel:>7.2f}%")
+        say(f"  {n:<10} {v:>14.6g} {e:>12.3g} {100 * rel:>7.2f}%")
         out[n] = {"value": v, "stderr": e, "determined": True}
     for n, v in fixed.items():
-        print(f"  {n:<10} {v:>14.6g} {'(fixed)':>12}")
+        say(f"  {n:<10} {v:>14.6g} {'(fixed)':>12}")
     corr = np.asarray(res.correlation)
     if len(names) > 1:
-        print("  correlation: " + "; ".join(
+        say("  correlation: " + "; ".join(
             f"{names[i]}-{names[j]} {corr[i, j]:+.3f}" for i in range(len(names))
             for j in range(i + 1, len(names)) if np.isfinite(corr[i, j])))
     residuals, k = [], 0
@@ -452,14 +500,18 @@ def cmd_fit(args) -> int:
     }
     if len(specs) == 1:  # the single-file form's keys, kept for scripts
         summary["protocol"], summary["options"] = specs[0][1], specs[0][2]
-    if args.json:
+    summary["absolute_sigma"] = bool(args.absolute_sigma)
+    if to_stdout:
+        print(json.dumps(summary, indent=2, allow_nan=False))
+    elif args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         _write_json(Path(args.json), summary)
-        print(f"  wrote {args.json}")
-    plot = args.plot or (str(Path(args.json).with_suffix(".png")) if args.json else None)
+        say(f"  wrote {args.json}")
+    plot = args.plot or (str(Path(args.json).with_suffix(".png"))
+                         if args.json and not to_stdout else None)
     if plot:
         _plot_fit(res.model, exps, plot)
-        print(f"  wrote {plot}")
+        say(f"  wrote {plot}")
     return 0 if bool(res.converged) and all(res.determined.values()) else 3
 
 
@@ -878,7 +930,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--method", default="levenberg-marquardt",
                    choices=["levenberg-marquardt", "adam", "lbfgs"])
     f.add_argument("--max-steps", type=count(1), default=200)
-    f.add_argument("--json", help="write the fitted parameters and errors as JSON here")
+    f.add_argument("--absolute-sigma", action="store_true",
+                   help="take the NAME_err columns as absolute standard deviations (standard "
+                        "errors not rescaled by chi2_red)")
+    f.add_argument("--json", help="write the fitted parameters and errors as JSON here "
+                                  "('-': to stdout, the report to stderr)")
     f.add_argument("--plot", help="figure of data against fit (default: next to --json)")
     f.set_defaults(func=cmd_fit)
 

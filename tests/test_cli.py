@@ -185,3 +185,71 @@ def test_joint_cli_fit_recovers_the_generating_parameters(tmp_path, capsys):
     for name, value in dict(G=2.0, lam=1.5, alpha=0.3, eta_s=0.1).items():
         prm = res["parameters"][name]
         assert abs(prm["value"] - value) < 2 * prm["stderr"], (name, prm)
+
+
+def test_rheometer_exports_are_read_in_si(tmp_path):
+    """The same SAOS data as a plain CSV, as a tab-separated export with a units row (Hz,
+    kPa), decimal commas and trailing tabs, and as a semicolon file with bracketed units:
+    equal after conversion to SI (omega = 2 pi f, 1 kPa = 1000 Pa), to the 12 digits
+    written."""
+    from jaxvisco._cli import read_csv
+
+    f = np.array([0.1, 1.0, 10.0])
+    gp, gpp = np.array([12.5, 480.0, 1900.0]), np.array([150.0, 520.0, 700.0])
+    plain = tmp_path / "plain.csv"
+    _write_csv(plain, ["omega", "g_storage", "g_loss"],
+               np.column_stack([2 * np.pi * f, gp, gpp]))
+    export = tmp_path / "export.txt"
+    rows = ["omega\tg_storage\tg_loss\t", "Hz\tkPa\tkPa\t"] + [
+        "\t".join(f"{v:.12g}".replace(".", ",") for v in row) + "\t"
+        for row in np.column_stack([f, gp / 1e3, gpp / 1e3])]
+    export.write_text("\n".join(rows) + "\n")
+    semi = tmp_path / "semi.csv"
+    semi.write_text("omega;g_storage;g_loss\n[rad/s];[Pa];[Pa]\n" + "\n".join(
+        ";".join(f"{v:.12g}".replace(".", ",") for v in row)
+        for row in np.column_stack([2 * np.pi * f, gp, gpp])) + "\n")
+    x0, d0 = read_csv(plain, "saos")
+    for path in (export, semi):
+        x, d = read_csv(path, "saos")
+        np.testing.assert_allclose(x, x0, rtol=1e-11)
+        for k in d0:
+            np.testing.assert_allclose(d[k], d0[k], rtol=1e-11)
+
+
+def test_unknown_unit_is_named(tmp_path, capsys):
+    path = tmp_path / "u.csv"
+    path.write_text("t,sigma_xy\ns,psi\n0,1\n1,2\n")
+    assert main(["fit", str(path), "--protocol", "startup-shear", "--rate", "1",
+                 "--model", "ucm", "--fit", "G"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown unit 'psi' of column 'sigma_xy'" in err and len(err.splitlines()) == 1
+
+
+def test_json_to_stdout_and_absolute_sigma(tmp_path, capsys, monkeypatch):
+    """``--json -`` prints the JSON alone on stdout (the report goes to stderr) and writes no
+    file named ``-``; ``--absolute-sigma`` takes the NAME_err columns as the errors: the
+    standard errors then differ from the rescaled ones by sqrt(chi2_red) exactly."""
+    truth = jv.OldroydB(2.0, 0.5, eta_s=0.0)
+    path = _saos_csv(tmp_path / "s.csv", truth, np.geomspace(0.01, 100.0, 20), 0.01, 4,
+                     errors=True)
+    lines = path.read_text().splitlines()  # g_loss needs errors too for --absolute-sigma
+    path.write_text("\n".join([lines[0] + ",g_loss_err"] + [
+        ln + f",{0.01 * float(ln.split(',')[-1]):.17g}" for ln in lines[1:]]) + "\n")
+    base = ["fit", "--data", f"{path}:saos", "--model", "ucm", "--fit", "G,lam", "--json", "-"]
+    monkeypatch.chdir(tmp_path)
+    results = []
+    for extra in ([], ["--absolute-sigma"]):
+        assert main(base + extra) == 0
+        out, err = capsys.readouterr()
+        results.append(json.loads(out))
+        assert "chi2_red" in err
+    assert not (tmp_path / "-").exists() and not (tmp_path / "-.png").exists()
+    rel, ab = results
+    assert ab["absolute_sigma"] and not rel["absolute_sigma"]
+    for n in ("G", "lam"):
+        ratio = rel["parameters"][n]["stderr"] / ab["parameters"][n]["stderr"]
+        np.testing.assert_allclose(ratio, np.sqrt(rel["chi2_red"]), rtol=1e-6)
+    f2 = _saos_csv(tmp_path / "plain.csv", truth, np.geomspace(0.1, 10.0, 5))
+    assert main(["fit", "--data", f"{f2}:saos", "--model", "ucm", "--fit", "G",
+                 "--absolute-sigma"]) == 2
+    assert "needs a NAME_err column" in capsys.readouterr().err
