@@ -122,6 +122,21 @@ def scene_structure(scene):
     return out
 
 
+def field_derivatives(fields, grid: gr.Grid) -> dict:
+    """Each ``(name, f, parity)`` of ``fields`` with its first and second xi/eta derivatives
+    on the grid, as ``name``, ``name_x``, ``name_e``, ``name_xx``, ``name_xe``, ``name_ee``
+    (FD4 in xi with the mirror ``parity``, Chebyshev in eta)."""
+    d = {}
+    for name, f, par in fields:
+        d[name] = f
+        d[name + "_x"] = gr.d_xi(f, grid, parity=par)
+        d[name + "_e"] = gr.d_eta(f, grid)
+        d[name + "_xx"] = gr.d2_xi(f, grid, parity=par)
+        d[name + "_xe"] = gr.d_xi(d[name + "_e"], grid, parity=par)
+        d[name + "_ee"] = gr.d2_eta(f, grid)
+    return d
+
+
 def volume_integral(f, r, r_eta, grid: gr.Grid):
     """``int f dV`` over the thread on a column mapping, ``dV = 2 pi r r_eta deta dxi``
     (FD4 weights in xi, Clenshaw-Curtis in eta); ``r = h eta``, ``r_eta = h`` on a graph

@@ -38,6 +38,7 @@ from ._axisym import (
     Thread,
     components,
     deformation_conformation,
+    field_derivatives,
     graph_curvature,
     graph_gradient,
     interior_matrices,
@@ -234,17 +235,10 @@ def make_residual(scene: Scene):
             mesh, sv = x(eta[None, :] * htb / hb), x(s)
             return f_t - mesh * f_e + x(ur) * f_e / x(hb) + x(uz) * (f_x - sv * f_e)
 
-        d = {}
         fields = [("ur", ur, "even"), ("uz", uz, "odd")]
         if labels:
             fields += [("R", A[..., 0], "even"), ("Z", A[..., 1], "odd")]
-        for name, f, par in fields:
-            d[name] = f
-            d[name + "_x"] = gr.d_xi(f, grid, parity=par)
-            d[name + "_e"] = gr.d_eta(f, grid)
-            d[name + "_xx"] = gr.d2_xi(f, grid, parity=par)
-            d[name + "_xe"] = gr.d_xi(d[name + "_e"], grid, parity=par)
-            d[name + "_ee"] = gr.d2_eta(f, grid)
+        d = field_derivatives(fields, grid)
         p_x, p_e = gr.d_xi(p, grid, parity="even"), p @ Dp.T
 
         # ---- momentum and continuity at interior nodes

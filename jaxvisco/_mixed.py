@@ -55,6 +55,7 @@ from ._axisym import (
     column_gradient,
     components,
     deformation_conformation,
+    field_derivatives,
     graph_curvature,
     interior_matrices,
     inverse,
@@ -167,16 +168,8 @@ def _fields(scene: MixedScene, u, eps):
     r, Z, vr, vz, _ = scene.split(u)
     eta = jnp.asarray(grid.eta)[None, :]
     R = h0_of(Z, eps)[0] * eta
-    d = {}
-    for name, f, par in (("r", r, "even"), ("Z", Z, "odd"), ("R", R, "even"),
-                         ("vr", vr, "even"), ("vz", vz, "odd")):
-        d[name] = f
-        d[name + "_x"] = gr.d_xi(f, grid, parity=par)
-        d[name + "_e"] = gr.d_eta(f, grid)
-        d[name + "_xx"] = gr.d2_xi(f, grid, parity=par)
-        d[name + "_xe"] = gr.d_xi(d[name + "_e"], grid, parity=par)
-        d[name + "_ee"] = gr.d2_eta(f, grid)
-    return d
+    return field_derivatives((("r", r, "even"), ("Z", Z, "odd"), ("R", R, "even"),
+                              ("vr", vr, "even"), ("vz", vz, "odd")), grid)
 
 
 def _inverse_gradient(d, eta):
