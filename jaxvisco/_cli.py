@@ -178,9 +178,10 @@ def _alive(pid: int) -> bool:
 
 
 def _write_json(path: Path, data) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, allow_nan=False))
-    os.replace(tmp, path)
+    from ._threadrun import _write_atomic
+
+    text = json.dumps(data, indent=2, allow_nan=False)
+    _write_atomic(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def _assignments(text: str | None, what: str) -> dict:
@@ -470,14 +471,17 @@ def cmd_fit(args) -> int:
         say("  correlation: " + "; ".join(
             f"{names[i]}-{names[j]} {corr[i, j]:+.3f}" for i in range(len(names))
             for j in range(i + 1, len(names)) if np.isfinite(corr[i, j])))
-    residuals, k = [], 0
+    # the fit's residuals (prediction - data) / scale, split by experiment and observable
+    scaled, k = [], 0
     r = np.asarray(res.residuals)
-    for (path, protocol, _), e in zip(specs, exps):
-        per = {}
+    for e in exps:
+        scaled.append({})
         for name, y in e.data.items():
-            per[name] = [_json_number(v) for v in r[k:k + y.size]]
+            scaled[-1][name] = r[k:k + y.size]
             k += y.size
-        residuals.append({"file": str(path), "protocol": protocol, "residuals": per})
+    residuals = [{"file": str(path), "protocol": protocol,
+                  "residuals": {n: [_json_number(v) for v in x] for n, x in per.items()}}
+                 for (path, protocol, _), per in zip(specs, scaled)]
     summary = {
         "model": args.model,
         "experiments": [{"file": str(path), "protocol": protocol, "options": options,
@@ -510,7 +514,7 @@ def cmd_fit(args) -> int:
     plot = args.plot or (str(Path(args.json).with_suffix(".png"))
                          if args.json and not to_stdout else None)
     if plot:
-        _plot_fit(res.model, exps, plot)
+        _plot_fit(res.model, exps, scaled, plot)
         say(f"  wrote {plot}")
     return 0 if bool(res.converged) and all(res.determined.values()) else 3
 
@@ -522,9 +526,11 @@ LABELS = {"sigma_xy": "shear stress sigma_xy", "n1": "N1", "n2": "N2", "eta": "v
           "t": "time t", "rate": "rate", "omega": "angular frequency omega"}
 
 
-def _plot_fit(model, exps, path):
+def _plot_fit(model, exps, residuals, path):
     """One panel per experiment: data as points and the fit as a line of the same colour,
-    log axes where the data are log-spaced, and the residuals underneath."""
+    log axes where the data are log-spaced, and underneath the fit's ``residuals`` (one
+    ``{observable: (prediction - data) / scale}`` per experiment; the scale is NAME_err where
+    given, else the data's RMS)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -534,7 +540,7 @@ def _plot_fit(model, exps, path):
 
     fig, axes = plt.subplots(2, len(exps), figsize=(5 * len(exps), 5.5), squeeze=False,
                              gridspec_kw={"height_ratios": [3, 1]}, sharex="col")
-    for e, ax, rax in zip(exps, axes[0], axes[1]):
+    for e, res, ax, rax in zip(exps, residuals, axes[0], axes[1]):
         x = np.asarray(e.x)
         positive = np.all(x > 0)
         logx = positive and (e.protocol in LOG_PROTOCOLS
@@ -544,13 +550,11 @@ def _plot_fit(model, exps, path):
         dense = Experiment(e.protocol, fine, {k: np.zeros_like(fine) for k in e.data},
                            **e.options)
         pred = predict(model, dense)
-        at = predict(model, e)
         for name, y in e.data.items():
-            y = np.asarray(y)
             (line,) = ax.plot(fine, np.asarray(pred[name]), label=f"{LABELS[name]} (fit)")
-            ax.plot(x, y, "o", ms=4, color=line.get_color(), label=f"{LABELS[name]} (data)")
-            scale = np.sqrt(np.mean(y**2)) or 1.0
-            rax.plot(x, (np.asarray(at[name]) - y) / scale, "o", ms=3, color=line.get_color())
+            ax.plot(x, np.asarray(y), "o", ms=4, color=line.get_color(),
+                    label=f"{LABELS[name]} (data)")
+            rax.plot(x, res[name], "o", ms=3, color=line.get_color())
         if logx:
             ax.set_xscale("log")
         if e.protocol in LOG_PROTOCOLS and all(np.all(np.asarray(y) > 0)
@@ -558,7 +562,9 @@ def _plot_fit(model, exps, path):
             ax.set_yscale("log")
         rax.axhline(0.0, color="0.5", lw=0.8)
         rax.set_xlabel(LABELS[exp_xname(e)])
-        rax.set_ylabel("residual / rms")
+        given = set(e.sigma or ()) & set(e.data)
+        rax.set_ylabel("residual / " + ("error" if given == set(e.data) else
+                                         "(error or rms)" if given else "rms"))
         ax.set_ylabel(", ".join(LABELS[n] for n in e.data))
         ax.set_title(f"{e.protocol}" + "".join(f", {k} = {v:g}" for k, v in e.options.items()))
         ax.legend(fontsize=7)
@@ -783,7 +789,7 @@ def _collapse(args) -> int:
             setattr(args, k, v)
         ck = out / "checkpoint.npz"
         try:
-            t_saved = float(_threadrun.read_checkpoint(ck)["t"])
+            t_saved = float(_threadrun.read_checkpoint(ck, keys=("t",))["t"])
         except ValueError as e:
             raise CLIError(f"--resume {out}: {e}") from None
         if not args.t_end > t_saved:
@@ -791,7 +797,6 @@ def _collapse(args) -> int:
                            f"later --t-end to continue it")
     else:
         out = Path(args.out)
-    given = getattr(args, "_given", set())
     method = args.method
     if method == "mixed" and args.polymer_field != "auto":
         raise CLIError("--polymer-field applies to --method eulerian only (method II carries "
@@ -822,7 +827,6 @@ def _collapse(args) -> int:
                        f"{'--max-memory' if args.max_memory else '80% of this machine'} "
                        f"({limit / 1e9:.1f} GB)")
     _check_out(out, overwrite=args.overwrite, resume=resume)
-    del given
 
     with _Lock(out):
         if args.overwrite and not resume:

@@ -130,15 +130,18 @@ def _lookup(record, dotted):
     return record
 
 
-def read_checkpoint(path) -> dict:
-    """Load a checkpoint into plain arrays; a clear ``ValueError`` if it is unreadable."""
+def read_checkpoint(path, keys=None) -> dict:
+    """Load a checkpoint into plain arrays (only ``keys`` and the record, if given: the
+    snapshots need not be read to learn ``t``); a clear ``ValueError`` if it is unreadable."""
     try:
         with np.load(path, allow_pickle=False) as ck:
-            data = {k: ck[k] for k in ck.files}
+            for k in ("t", "u", "u_prev", "dt_prev", "history_t", "snapshots", "snapshot_times"):
+                if k not in ck.files:
+                    raise KeyError(k)
+            wanted = ck.files if keys is None else [*keys, *(["record"] if "record" in
+                                                             ck.files else [])]
+            data = {k: ck[k] for k in wanted}
         record = json.loads(str(data["record"])) if "record" in data else None
-        for k in ("t", "u", "u_prev", "dt_prev", "history_t", "snapshots", "snapshot_times"):
-            if k not in data:
-                raise KeyError(k)
     except FileNotFoundError:
         raise ValueError(f"checkpoint {path} does not exist") from None
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
