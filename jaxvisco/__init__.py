@@ -24,6 +24,12 @@ from ._fit import FitResult as FitResult
 from ._fit import fit as fit
 from ._fit import fit_loss as fit_loss
 from ._fit import predict as predict
+from ._flowcurve import AbstractFlowCurve as AbstractFlowCurve
+from ._flowcurve import Bingham as Bingham
+from ._flowcurve import CarreauYasuda as CarreauYasuda
+from ._flowcurve import Cross as Cross
+from ._flowcurve import HerschelBulkley as HerschelBulkley
+from ._flowcurve import PowerLaw as PowerLaw
 from ._kinematics import FlowSolution as FlowSolution
 from ._kinematics import conformation_rate as conformation_rate
 from ._kinematics import extension_gradient as extension_gradient
@@ -37,6 +43,7 @@ from ._kinematics import upper_convected as upper_convected
 from ._material import FENECR as FENECR
 from ._material import FENEP as FENEP
 from ._material import LCM as LCM
+from ._material import PTT as PTT
 from ._material import UCM as UCM
 from ._material import AbstractEnergy as AbstractEnergy
 from ._material import AbstractMaterial as AbstractMaterial
@@ -52,17 +59,24 @@ from ._material import JohnsonSegalman as JohnsonSegalman
 from ._material import LinearRelaxation as LinearRelaxation
 from ._material import Material as Material
 from ._material import MooneyRivlin as MooneyRivlin
+from ._material import MultiMode as MultiMode
 from ._material import NeoHookean as NeoHookean
 from ._material import Newtonian as Newtonian
 from ._material import OldroydA as OldroydA
 from ._material import OldroydB as OldroydB
+from ._material import PTTRelaxation as PTTRelaxation
+from ._material import RoliePoly as RoliePoly
+from ._material import RoliePolyRelaxation as RoliePolyRelaxation
 from ._material import SecondInvariant as SecondInvariant
 from ._material import invariants as invariants
+from ._material import maxwell_modes as maxwell_modes
 from ._material import parameter_names as parameter_names
 from ._mixed import MixedScene as MixedScene
 from ._mixed import MixedState as MixedState
 from ._mixed import collapse_mixed as collapse_mixed
 from ._mixed import collapse_mixed_fixed as collapse_mixed_fixed
+from ._spectrum import SpectrumFit as SpectrumFit
+from ._spectrum import fit_spectrum as fit_spectrum
 from ._status import NewtonResult as NewtonResult
 from ._status import RunStatus as RunStatus
 

@@ -23,6 +23,7 @@ import optax
 import optimistix as optx
 from jaxtyping import Array
 
+from . import _compile_cache
 from . import _rheometry as rh
 from ._config import ensure_x64
 from ._material import AbstractMaterial, get_parameter, replace_parameters
@@ -36,9 +37,12 @@ PROTOCOLS = {
     "steady-extension": ("rate", rh.steady_extension, (), ("eta_e",)),
     "step-strain": ("t", rh.step_strain, ("strain",), ("sigma_xy", "n1", "n2", "modulus")),
     "caber": ("t", rh.caber, (), ("radius",)),
+    "creep": ("t", rh.creep, ("stress",), ("strain", "compliance", "rate")),
+    "laos": ("t", rh.laos, ("strain", "omega"), ("sigma_xy", "n1", "n2")),
 }
 _OPTIONAL = {"caber": ("gamma", "R0", "capillary_factor")}
-_TIME_PROTOCOLS = {"startup-shear", "startup-extension", "step-strain", "caber"}
+_TIME_PROTOCOLS = {"startup-shear", "startup-extension", "step-strain", "caber", "creep",
+                   "laos"}
 
 
 class Experiment(eqx.Module, strict=True):
@@ -46,7 +50,8 @@ class Experiment(eqx.Module, strict=True):
     frequencies), observed values by name and optional standard deviations ``sigma``.
 
     ``options`` holds the protocol's settings: ``rate`` for start-up tests, ``strain`` for a
-    step strain, ``gamma``/``R0``/``capillary_factor`` for CaBER.
+    step strain, ``stress`` for creep, ``strain`` (amplitude) and ``omega`` for LAOS,
+    ``gamma``/``R0``/``capillary_factor`` for CaBER.
     """
 
     protocol: str = eqx.field(static=True)
@@ -70,13 +75,13 @@ class Experiment(eqx.Module, strict=True):
         if x.ndim != 1 or x.size == 0:
             raise ValueError(f"{xname} must be a non-empty 1D array")
         _check_abscissa(protocol, xname, x)
-        for opt in ("rate", "strain"):
+        for opt in ("rate", "strain", "stress"):
             if opt in options:
                 v = float(options[opt])
                 if not np.isfinite(v) or v == 0:
                     raise ValueError(f"{opt} must be finite and non-zero for {protocol!r}, "
                                      f"got {v} (a test at {opt} 0 measures nothing)")
-        for opt in ("gamma", "R0"):
+        for opt in ("gamma", "R0", "omega"):
             if opt in options and not (np.isfinite(float(options[opt]))
                                        and float(options[opt]) > 0):
                 raise ValueError(f"{opt} must be positive and finite, got {options[opt]}")
@@ -148,10 +153,16 @@ def predict(model: AbstractMaterial, experiment: Experiment, *, adjoint=None,
         kw["solver"] = solver
     if experiment.protocol in _TIME_PROTOCOLS and adjoint is not None:
         kw["adjoint"] = adjoint
+    if experiment.protocol in _TIME_PROTOCOLS and experiment.protocol != "caber":
+        kw["throw"] = False  # a failed solve is a missing prediction (see the residuals)
     if experiment.protocol in ("startup-shear", "startup-extension"):
         res = fn(model, kw.pop("rate"), experiment.x, **kw)
     elif experiment.protocol == "step-strain":
         res = fn(model, kw.pop("strain"), experiment.x, **kw)
+    elif experiment.protocol == "creep":
+        res = fn(model, kw.pop("stress"), experiment.x, **kw)
+    elif experiment.protocol == "laos":
+        res = fn(model, kw.pop("strain"), kw.pop("omega"), experiment.x, **kw)
     else:
         res = fn(model, experiment.x, **kw)
     return {name: getattr(res, name) for name in experiment.data}
@@ -184,11 +195,24 @@ class _Transform(eqx.Module, strict=True):
 _DEFAULT_BOUNDS = {
     "G": (0.0, None), "lam": (0.0, None), "eta_s": (0.0, None), "C1": (0.0, None),
     "C2": (0.0, None), "alpha": (0.0, 1.0), "a": (-1.0, 1.0), "L": (np.sqrt(3.0), None),
+    "epsilon": (0.0, None), "xi": (0.0, 2.0), "tau_R": (0.0, None), "beta": (0.0, None),
 }
 
 
-def _transform(name, bounds):
-    lo, hi = bounds.get(name, _DEFAULT_BOUNDS.get(name.split(".")[-1], (None, None)))
+def _default_bounds(model, name):
+    """The bounds a model class declares for its parameter (``_bounds``), else the table."""
+    *path, last = name.split(".")
+    owner = model
+    for part in path:
+        owner = owner[int(part)] if isinstance(owner, tuple) else getattr(owner, part)
+    declared = getattr(type(owner), "_bounds", {})
+    return declared.get(last, _DEFAULT_BOUNDS.get(last, (None, None)))
+
+
+def _transform(name, bounds, model=None):
+    default = (_default_bounds(model, name) if model is not None
+               else _DEFAULT_BOUNDS.get(name.split(".")[-1], (None, None)))
+    lo, hi = bounds.get(name, default)
     if lo is None and hi is None:
         return _Transform("identity", 0.0, 0.0)
     if hi is None:
@@ -237,17 +261,22 @@ class FitResult(eqx.Module, strict=True):
     message: str = eqx.field(static=True)
 
 
-def _residual_fn(model, names, transforms, experiments, adjoint, solver=None):
+def _residual_fn(model, names, transforms, experiments, adjoint, solver=None,
+                 weighting="rms"):
     scales = []
     for exp in experiments:
         for name, y in exp.data.items():
             if exp.sigma is not None and name in exp.sigma:
                 scales.append(exp.sigma[name])
+                continue
+            # the RMS through the largest value: no square of a large value overflows
+            big = jnp.max(jnp.abs(y))
+            rms = big * jnp.sqrt(jnp.mean((y / jnp.where(big > 0, big, 1.0)) ** 2))
+            rms = jnp.where(rms > 0, rms, 1.0) * jnp.ones_like(y)
+            if weighting == "relative":
+                scales.append(jnp.where(jnp.all(y != 0), jnp.abs(y), rms))
             else:
-                # the RMS through the largest value: no square of a large value overflows
-                big = jnp.max(jnp.abs(y))
-                rms = big * jnp.sqrt(jnp.mean((y / jnp.where(big > 0, big, 1.0)) ** 2))
-                scales.append(jnp.where(rms > 0, rms, 1.0) * jnp.ones_like(y))
+                scales.append(rms)
 
     def from_theta(theta):
         m = replace_parameters(model, dict(zip(names, theta)))
@@ -273,8 +302,10 @@ def _residual_fn(model, names, transforms, experiments, adjoint, solver=None):
 
 
 @eqx.filter_jit
-def _lm_solve(model, experiments, u0, names, transforms, solver, rtol, atol, max_steps):
-    res_u, _ = _residual_fn(model, names, transforms, experiments, diffrax.ForwardMode(), solver)
+def _lm_solve(model, experiments, u0, names, transforms, solver, rtol, atol, max_steps,
+              weighting):
+    res_u, _ = _residual_fn(model, names, transforms, experiments, diffrax.ForwardMode(), solver,
+                            weighting)
     sol = optx.least_squares(res_u, optx.LevenbergMarquardt(rtol=rtol, atol=atol), u0,
                              max_steps=max_steps, throw=False, options={"jac": "fwd"})
     return sol.value, sol.stats["num_steps"], sol.result == optx.RESULTS.successful
@@ -285,8 +316,9 @@ def _optax(method, learning_rate):
 
 
 @eqx.filter_jit
-def _optax_step(u, state, model, experiments, names, transforms, solver, method, learning_rate):
-    res_u, _ = _residual_fn(model, names, transforms, experiments, None, solver)
+def _optax_step(u, state, model, experiments, names, transforms, solver, method, learning_rate,
+                weighting):
+    res_u, _ = _residual_fn(model, names, transforms, experiments, None, solver, weighting)
 
     def loss(u):
         return 0.5 * jnp.sum(res_u(u) ** 2)
@@ -301,12 +333,16 @@ def _optax_step(u, state, model, experiments, names, transforms, solver, method,
 
 
 @eqx.filter_jit
-def _residual_and_jacobian(model, experiments, theta, names, solver):
+def _residual_and_jacobian(model, experiments, theta, names, solver, weighting):
     identity = tuple(_Transform("identity", 0.0, 0.0) for _ in names)
-    _, res_theta = _residual_fn(model, names, identity, experiments, diffrax.ForwardMode(), solver)
+    _, res_theta = _residual_fn(model, names, identity, experiments, diffrax.ForwardMode(), solver,
+                                weighting)
     r = res_theta(list(theta))
     J = jax.jacfwd(lambda th: res_theta(list(th)))(theta)
-    return r, J
+    fitted = replace_parameters(model, dict(zip(names, theta)))
+    missing = sum(jnp.sum(~jnp.isfinite(v)) for e in experiments
+                  for v in predict(fitted, e, solver=solver).values())
+    return r, J, missing
 
 
 def fit(
@@ -323,6 +359,7 @@ def fit(
     absolute_sigma: bool = False,
     solver=None,
     rank_rtol: float = 1e-8,
+    weighting: str = "rms",
 ) -> FitResult:
     """Fit the parameters ``params`` of ``model`` to ``experiments``.
 
@@ -339,11 +376,16 @@ def fit(
     accuracy of ``J`` through the ODE solves); a parameter with a component along such a
     direction is reported with ``determined[name] = False`` and an infinite standard error,
     never as ``+- 0``.
+    ``weighting`` sets the scale of observables without ``sigma``: ``"rms"`` (the data's
+    root-mean-square, the default) or ``"relative"`` (each point's own magnitude: relative
+    errors, as for moduli spanning decades; data with zeros fall back to the RMS).
     Prefer explicit solvers here: under forward-mode differentiation an implicit solver
     differentiates its per-step Newton solves, which fails at a rejected step whose Newton
     iteration diverged.
     """
     ensure_x64()
+    if weighting not in ("rms", "relative"):
+        raise ValueError(f"weighting must be 'rms' or 'relative', got {weighting!r}")
     if isinstance(experiments, Experiment):
         experiments = [experiments]
     experiments = list(experiments)
@@ -355,8 +397,8 @@ def fit(
     if len(set(names)) != len(names):
         raise ValueError("a parameter is named twice")
     bounds = {} if bounds is None else dict(bounds)
-    transforms = [_transform(n, bounds) for n in names]
     theta0 = [get_parameter(model, n) for n in names]
+    transforms = [_transform(n, bounds, model) for n in names]
     u0 = []
     for n, t, v in zip(names, transforms, theta0):
         u = t.inverse(v)
@@ -370,15 +412,16 @@ def fit(
 
     transforms = tuple(transforms)
     if method == "levenberg-marquardt":
-        u_opt, steps, converged = _lm_solve(model, experiments, u0, names, transforms, solver,
-                                            rtol, atol, max_steps)
+        u_opt, steps, converged = _compile_cache.call(
+            _lm_solve, model, experiments, u0, names, transforms, solver, rtol, atol,
+            max_steps, weighting)
     elif method in ("adam", "lbfgs"):
         state = _optax(method, learning_rate).init(u0)
         u = u0
         gnorm, value, k = np.inf, np.inf, 0
         for k in range(1, max_steps + 1):  # noqa: B007  (k is the step count after the loop)
             u, state, value, grad = _optax_step(u, state, model, experiments, names, transforms,
-                                                solver, method, learning_rate)
+                                                solver, method, learning_rate, weighting)
             gnorm, value = float(jnp.max(jnp.abs(grad))), float(value)
             if gnorm < atol + rtol * abs(value):
                 break
@@ -388,10 +431,10 @@ def fit(
         raise ValueError(f"unknown method {method!r}: use levenberg-marquardt, adam or lbfgs")
 
     theta = jnp.stack([t.forward(ui) for t, ui in zip(transforms, u_opt)])
-    r, J = _residual_and_jacobian(model, experiments, theta, names, solver)
+    r, J, missing = _compile_cache.call(_residual_and_jacobian, model, experiments, theta,
+                                        names, solver, weighting)
     fitted = replace_parameters(model, dict(zip(names, theta)))
-    missing = sum(int(np.sum(~np.isfinite(np.asarray(v))))
-                  for e in experiments for v in predict(fitted, e, solver=solver).values())
+    missing = int(missing)
     message = "converged" if bool(converged) else "did not converge within max_steps"
     if missing:
         converged = jnp.asarray(False)
@@ -464,6 +507,6 @@ def fit_loss(model: AbstractMaterial, experiments, params: Sequence[str], values
     if isinstance(experiments, Experiment):
         experiments = [experiments]
     names = tuple(params)
-    _, res_theta = _residual_fn(model, names, [_transform(n, {}) for n in names],
+    _, res_theta = _residual_fn(model, names, [_transform(n, {}, model) for n in names],
                                 list(experiments), None, solver)
     return 0.5 * jnp.sum(res_theta(list(values)) ** 2)

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._config import ensure_x64
-from ._material import AbstractMaterial
+from ._material import AbstractMaterial, MultiMode
 
 
 def slip_velocity_gradient(L: Float[Array, "3 3"], a) -> Float[Array, "3 3"]:
@@ -45,9 +45,19 @@ def slip_convected(A, dA_dt, L, a):
 
 
 def conformation_rate(model: AbstractMaterial, A, L):
-    """``dA/dt = L_a A + A L_a^T + f(A)/lam`` in a homogeneous flow with gradient ``L``."""
+    """``dA/dt = L_a A + A L_a^T + f(A)/lam`` in a homogeneous flow with gradient ``L``
+    (for a :class:`MultiMode`, mode by mode on ``A`` of shape ``(n_modes, 3, 3)``)."""
+    if isinstance(model, MultiMode):
+        return jnp.stack([conformation_rate(m, A[k], L) for k, m in enumerate(model.modes)])
     La = slip_velocity_gradient(L, model.a)
     return La @ A + A @ La.T + model.relaxation_rate(A)
+
+
+def rest_state(model) -> Array:
+    """``A = I`` (one mode) or ``(n_modes, 3, 3)`` identities."""
+    if isinstance(model, MultiMode):
+        return jnp.broadcast_to(jnp.eye(3), (model.n_modes, 3, 3))
+    return jnp.eye(3)
 
 
 def shear_gradient(rate) -> Float[Array, "3 3"]:
@@ -115,7 +125,7 @@ def solve_flow(
     ensure_x64()
     ts = jnp.asarray(ts, jnp.float64)
     eye = jnp.eye(3)
-    A0 = eye if A0 is None else jnp.asarray(A0, jnp.float64)
+    A0 = rest_state(model) if A0 is None else jnp.asarray(A0, jnp.float64)
     F0 = eye if F0 is None else jnp.asarray(F0, jnp.float64)
 
     def rhs(t, y, args):

@@ -32,6 +32,7 @@ from collections.abc import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._validate import as_param, check, trusted
@@ -204,6 +205,51 @@ class GiesekusRelaxation(AbstractRelaxation, strict=True):
     def __call__(self, A):
         D = A - _eye()
         return -(D + self.alpha * D @ D)
+
+
+class PTTRelaxation(AbstractRelaxation, strict=True):
+    """Phan-Thien-Tanner: ``f(A) = -Y(I1) (A - I)`` with ``Y = 1 + epsilon (I1 - 3)`` (linear)
+    or ``Y = exp(epsilon (I1 - 3))`` (exponential). With ``sigma_p = a G (A - I)`` this is the
+    usual ``Y(lam tr(tau)/eta_p)`` of the stress form at ``a = 1``."""
+
+    epsilon: Array
+    kind: str = eqx.field(static=True)
+
+    def __init__(self, epsilon: ArrayLike, kind: str = "exponential"):
+        if kind not in ("linear", "exponential"):
+            raise ValueError(f"PTT kind must be 'linear' or 'exponential', got {kind!r}")
+        self.epsilon = as_param(epsilon, "epsilon")
+        self.epsilon = check("epsilon", self.epsilon, lower=0.0)
+        self.kind = kind
+
+    def __call__(self, A):
+        x = self.epsilon * (jnp.trace(A) - 3.0)
+        Y = 1.0 + x if self.kind == "linear" else jnp.exp(x)
+        return -Y * (A - _eye())
+
+
+class RoliePolyRelaxation(AbstractRelaxation, strict=True):
+    """Rolie-Poly (Likhtman and Graham 2003), written per reptation time ``lam = tau_d``:
+
+        f(A) = -(A - I) - 2 ratio (1 - sqrt(3/I1)) (A + beta (I1/3)^delta (A - I)),
+
+    ``ratio = tau_d / tau_R``. With the neo-Hookean energy the dissipation is
+    ``G/(2 lam) tr(-f) >= 0`` for ``I1 >= 3``: the law fits the material core as it is."""
+
+    ratio: Array
+    beta: Array
+    delta: Array
+
+    def __init__(self, ratio: ArrayLike, beta: ArrayLike = 0.0, delta: ArrayLike = -0.5):
+        self.ratio = check("ratio", as_param(ratio, "ratio"), lower=0.0)
+        self.beta = check("beta", as_param(beta, "beta"), lower=0.0)
+        self.delta = check("delta", as_param(delta, "delta"))
+
+    def __call__(self, A):
+        I1 = jnp.trace(A)
+        D = A - _eye()
+        stretch = 1.0 - jnp.sqrt(3.0 / I1)
+        return -D - 2.0 * self.ratio * stretch * (A + self.beta * (I1 / 3.0) ** self.delta * D)
 
 
 class InvariantRelaxation(AbstractRelaxation, strict=True):
@@ -465,6 +511,133 @@ class JohnsonSegalman(AbstractMaterial, strict=True):
         return _built(LinearRelaxation)
 
 
+class PTT(AbstractMaterial, strict=True):
+    """Phan-Thien-Tanner: neo-Hookean W, relaxation ``-Y(I1) (A - I)`` (:class:`PTTRelaxation`),
+    Gordon-Schowalter slip ``xi`` as the Johnson-Segalman ``a = 1 - xi``; ``sigma_p = a G
+    (A - I)``. ``kind`` is ``"exponential"`` (default) or ``"linear"``. ``epsilon = 0`` is
+    Oldroyd-B (``xi = 0``) or Johnson-Segalman."""
+
+    G: Array
+    lam: Array
+    epsilon: Array
+    xi: Array
+    eta_s: Array
+    kind: str = eqx.field(static=True)
+
+    def __init__(self, G, lam, epsilon, xi=0.0, eta_s=0.0, *, kind="exponential"):
+        self.G, self.lam, self.eta_s = _material_params(G, lam, eta_s)
+        law = PTTRelaxation(epsilon, kind)
+        self.epsilon, self.kind = law.epsilon, kind
+        self.xi = check("xi", as_param(xi, "xi"), lower=0.0, upper=2.0,
+                        hint=" (Gordon-Schowalter slip; a = 1 - xi)")
+
+    @property
+    def energy_law(self):
+        return _built(NeoHookean, self.G)
+
+    @property
+    def relaxation_law(self):
+        return _built(PTTRelaxation, self.epsilon, self.kind)
+
+    @property
+    def a(self):
+        return 1.0 - self.xi
+
+
+class RoliePoly(AbstractMaterial, strict=True):
+    """Rolie-Poly: neo-Hookean W (``sigma_p = G (A - I)``), upper-convected, relaxation
+    :class:`RoliePolyRelaxation` with reptation time ``lam = tau_d``, Rouse time ``tau_R``
+    (``tau_R < tau_d``), convective constraint release ``beta`` and exponent ``delta``
+    (-1/2 in Likhtman-Graham).
+
+    Steady shear at ``tau_d rate <= 0.01`` is reported as not found (NaN; measured at
+    tau_d / tau_R = 20): there ``I1 - 3`` is ~1e-4 or less and the round-off of the stretch
+    term keeps the steady-state Newton polish from its 1e-13 tolerance. SAOS (the exact
+    linear response) covers that range.
+    """
+
+    G: Array
+    lam: Array
+    tau_R: Array
+    beta: Array
+    delta: Array
+    eta_s: Array
+
+    def __init__(self, G, lam, tau_R, beta=0.0, delta=-0.5, eta_s=0.0):
+        self.G, self.lam, self.eta_s = _material_params(G, lam, eta_s)
+        check("lam", self.lam, hint=" (Rolie-Poly needs a finite reptation time)")
+        self.tau_R = check("tau_R", as_param(tau_R, "tau_R"), lower=0.0, lower_open=True)
+        self.beta = check("beta", as_param(beta, "beta"), lower=0.0)
+        self.delta = check("delta", as_param(delta, "delta"))
+
+    @property
+    def energy_law(self):
+        return _built(NeoHookean, self.G)
+
+    @property
+    def relaxation_law(self):
+        return _built(RoliePolyRelaxation, self.lam / self.tau_R, self.beta, self.delta)
+
+    @property
+    def a(self):
+        return jnp.asarray(1.0)
+
+
+class MultiMode(eqx.Module, strict=True):
+    """A material of several modes: each mode ``k`` has its own conformation tensor
+    ``A_k``, energy, relaxation law and time; the polymer stresses add,
+    ``sigma_p = sum_k sigma_p,k(A_k)``, and so do energies and dissipations. ``eta_s`` is the
+    one solvent viscosity (the modes must carry none).
+
+    A multi-mode state is an array ``(n_modes, 3, 3)``; the rheometric protocols and the fits
+    take a ``MultiMode`` wherever they take a material. The thread solvers are single-mode.
+    """
+
+    modes: tuple
+    eta_s: Array
+
+    def __init__(self, modes, eta_s=0.0):
+        modes = tuple(modes)
+        if not modes:
+            raise ValueError("a multi-mode material needs at least one mode")
+        for k, m in enumerate(modes):
+            if not isinstance(m, AbstractMaterial):
+                raise TypeError(f"mode {k + 1} is not a jaxvisco material: {m!r}")
+            v = _concrete_or_none(m.eta_s)
+            if v is None or v != 0.0:
+                raise ValueError(f"mode {k + 1} has a solvent viscosity: give the solvent "
+                                 f"once, as MultiMode(..., eta_s=...)")
+        self.modes = modes
+        self.eta_s = check("eta_s", as_param(eta_s, "eta_s"), lower=0.0)
+
+    @property
+    def n_modes(self) -> int:
+        return len(self.modes)
+
+    def stress(self, A):
+        """``sum_k sigma_p,k(A_k)`` for ``A`` of shape ``(*batch, n_modes, 3, 3)``."""
+        return sum(m.stress(A[..., k, :, :]) for k, m in enumerate(self.modes))
+
+    def energy(self, A):
+        return sum(m.energy(A[..., k, :, :]) for k, m in enumerate(self.modes))
+
+    def dissipation(self, A):
+        return sum(m.dissipation(A[..., k, :, :]) for k, m in enumerate(self.modes))
+
+
+def _concrete_or_none(x):
+    return None if isinstance(x, jax.core.Tracer) else float(np.asarray(x))
+
+
+def maxwell_modes(G, lam, eta_s=0.0) -> MultiMode:
+    """The multi-mode Maxwell (``eta_s = 0``) or Oldroyd-B material of upper-convected modes
+    ``G[k]``, ``lam[k]`` (a discrete relaxation spectrum)."""
+    G, lam = np.atleast_1d(np.asarray(G, float)), np.atleast_1d(np.asarray(lam, float))
+    if G.shape != lam.shape or G.ndim != 1:
+        raise ValueError(f"G and lam must be 1D of one length, got {G.shape} and {lam.shape}")
+    return MultiMode([OldroydB(g, t) for g, t in zip(G, lam)], eta_s=eta_s)
+
+
 class _NoEnergy(AbstractEnergy, strict=True):
     def __call__(self, A):
         return 0.0 * jnp.trace(A)
@@ -511,6 +684,9 @@ def get_parameter(model, name: str):
     """Read a (possibly dotted) parameter name, e.g. ``"lam"`` or ``"energy_law.G"``."""
     obj = model
     for part in name.split("."):
+        if isinstance(obj, tuple) and part.isdigit() and int(part) < len(obj):
+            obj = obj[int(part)]
+            continue
         if not hasattr(type(obj), "__dataclass_fields__") or part not in obj.__dataclass_fields__:
             raise KeyError(
                 f"{type(model).__name__} has no parameter {name!r}; "
@@ -531,6 +707,9 @@ def parameter_names(model) -> list[str]:
             value = getattr(obj, f.name)
             if isinstance(value, eqx.Module):
                 walk(value, prefix + f.name + ".")
+            elif isinstance(value, tuple):  # the modes of a MultiMode
+                for k, item in enumerate(value):
+                    walk(item, f"{prefix}{f.name}.{k}.")
             elif eqx.is_array(value):
                 names.append(prefix + f.name)
 
@@ -550,7 +729,7 @@ def replace_parameters(model, values: dict):
         for n in names:
             obj = m
             for part in n.split("."):
-                obj = getattr(obj, part)
+                obj = obj[int(part)] if isinstance(obj, tuple) else getattr(obj, part)
             out.append(obj)
         return out
 

@@ -24,16 +24,18 @@ import optimistix as optx
 from jaxtyping import Array
 
 from ._config import ensure_x64
+from ._flowcurve import AbstractFlowCurve
 from ._kinematics import (
     conformation_rate,
     default_solver,
     extension_gradient,
+    rest_state,
     shear_gradient,
     slip_velocity_gradient,
     solve_flow,
     stiff_solver,
 )
-from ._material import AbstractMaterial
+from ._material import AbstractMaterial, MultiMode
 from ._validate import _concrete, check
 
 _IU = np.triu_indices(3)
@@ -49,10 +51,27 @@ def _unpack(v):
     return A.at[..., _IU[1], _IU[0]].set(v)
 
 
-def _check_model(model):
+def _check_model(model, protocol=None):
     ensure_x64()
-    if not isinstance(model, AbstractMaterial):
+    if isinstance(model, AbstractFlowCurve) and protocol is not None:
+        raise TypeError(f"{type(model).__name__} is a generalised-Newtonian flow curve: it "
+                        f"describes steady shear only, not {protocol}")
+    if not isinstance(model, AbstractMaterial | MultiMode | AbstractFlowCurve):
         raise TypeError(f"expected a jaxvisco material, got {type(model).__name__}")
+
+
+def _vec(A):
+    """The upper triangles of one or several modes' A, as one vector."""
+    return A[..., _IU[0], _IU[1]].reshape(-1)
+
+
+def _mat(v, like):
+    return _unpack(v.reshape(like.shape[:-2] + (6,)))
+
+
+def _longest_time(model):
+    lams = [m.lam for m in model.modes] if isinstance(model, MultiMode) else [model.lam]
+    return jnp.max(jnp.stack([jnp.where(jnp.isfinite(t), t, 0.0) for t in lams]))
 
 
 def _check_rates(rates, name="rates", *, positive=False):
@@ -190,15 +209,15 @@ def _steady_one(model, L, rate, steady_tol, rtol, atol, t_max, max_steps, solver
         n = jnp.linalg.norm(A)
         return (n > 1e12) | ~jnp.isfinite(n)
 
-    lam_f = jnp.where(jnp.isfinite(frozen.lam), frozen.lam, 0.0)
-    t_end = t_max * scale + 100.0 * lam_f
+    t_end = t_max * scale + 100.0 * _longest_time(frozen)
+    rest = rest_state(frozen)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(rhs),
         default_solver() if solver is None else solver,
         0.0,
         t_end,
         None,
-        jnp.eye(3),
+        rest,
         saveat=diffrax.SaveAt(t1=True),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
         event=diffrax.Event([is_steady, is_unbounded]),
@@ -206,17 +225,17 @@ def _steady_one(model, L, rate, steady_tol, rtol, atol, t_max, max_steps, solver
         throw=False,
     )
     reached = sol.event_mask[0] & (sol.result == diffrax.RESULTS.event_occurred)
-    eye6 = _pack(jnp.eye(3))
+    eye6 = _vec(rest)
 
     def raw_residual(v, model):
-        return scale * _pack(conformation_rate(model, _unpack(v), L))
+        return scale * _vec(conformation_rate(model, _mat(v, rest), L))
 
     newton = optx.Newton(rtol=1e-13, atol=1e-13)
     # Stage 1, no derivatives: polish the transient's end state and decide whether it is a
     # steady state (converged, finite, SPD).
-    guess = jax.lax.stop_gradient(jnp.where(reached, _pack(sol.ys[-1]), eye6))
+    guess = jax.lax.stop_gradient(jnp.where(reached, _vec(sol.ys[-1]), eye6))
     pre = optx.root_find(raw_residual, newton, guess, args=frozen, max_steps=64, throw=False)
-    pre_A = _unpack(pre.value)
+    pre_A = _mat(pre.value, rest)
     good = (
         reached
         & (pre.result == optx.RESULTS.successful)
@@ -230,9 +249,9 @@ def _steady_one(model, L, rate, steady_tol, rtol, atol, t_max, max_steps, solver
     # reverse mode alike. Where there is no steady state the step is skipped (zero derivative).
     v_star = jax.lax.stop_gradient(jnp.where(good, pre.value, eye6))
     J = jax.jacfwd(raw_residual)(v_star, frozen)
-    J = jnp.where(good & jnp.all(jnp.isfinite(J)), J, jnp.eye(6))
+    J = jnp.where(good & jnp.all(jnp.isfinite(J)), J, jnp.eye(eye6.size))
     r = jnp.where(good, raw_residual(v_star, model), 0.0)
-    A = _unpack(v_star - jnp.linalg.solve(J, r))
+    A = _mat(v_star - jnp.linalg.solve(J, r), rest)
     ok = good
     return A, ok
 
@@ -261,6 +280,8 @@ def steady_shear(model: AbstractMaterial, rates, *, steady_tol=1e-6, rtol=1e-9, 
     """
     _check_model(model)
     rates = _check_rates(rates)
+    if isinstance(model, AbstractFlowCurve):
+        return _flow_curve_shear(model, rates)
     Ls = jax.vmap(shear_gradient)(rates)
     A, ok, s = _steady_many(model, Ls, rates, steady_tol, rtol, atol, t_max, max_steps,
                             solver)
@@ -276,10 +297,19 @@ def steady_shear(model: AbstractMaterial, rates, *, steady_tol=1e-6, rtol=1e-9, 
     )
 
 
+@eqx.filter_jit
+def _flow_curve_shear(model, rates):
+    sxy = model.shear_stress(rates)
+    zero = jnp.zeros_like(rates)
+    return SteadyShear(rate=rates, sigma_xy=sxy, n1=zero, n2=zero, eta=sxy / rates,
+                       A=jnp.full(rates.shape + (3, 3), jnp.nan),
+                       steady=jnp.ones(rates.shape, bool))
+
+
 def steady_extension(model: AbstractMaterial, rates, *, steady_tol=1e-6, rtol=1e-9,
                      atol=1e-11, t_max=1e3, max_steps=100_000, solver=None) -> SteadyExtension:
     """Steady uniaxial extension at each rate (see :func:`steady_shear` for the options)."""
-    _check_model(model)
+    _check_model(model, "steady extension")
     rates = _check_rates(rates)
     Ls = jax.vmap(extension_gradient)(rates)
     A, ok, s = _steady_many(model, Ls, rates, steady_tol, rtol, atol, t_max, max_steps,
@@ -296,77 +326,105 @@ def steady_extension(model: AbstractMaterial, rates, *, steady_tol=1e-6, rtol=1e
 
 
 @eqx.filter_jit
-def _constant_flow(model, L, ts, A0, rtol, atol, max_steps, adjoint, solver):
+def _constant_flow(model, L, ts, A0, rtol, atol, max_steps, adjoint, solver, throw):
     sol = solve_flow(model, lambda t, args: L, ts, A0=A0, t0=0.0, rtol=rtol, atol=atol,
-                     max_steps=max_steps, adjoint=adjoint, solver=solver)
+                     max_steps=max_steps, adjoint=adjoint, solver=solver, throw=throw)
     stress = jax.vmap(lambda A: _total_stress(model, A, L))(sol.A)
     return sol.A, stress
 
 
 def startup_shear(model: AbstractMaterial, rate, ts, *, rtol=1e-9, atol=1e-11,
-                  max_steps=100_000, adjoint=None, solver=None) -> StartupShear:
+                  max_steps=100_000, adjoint=None, solver=None, throw=True) -> StartupShear:
     """Shear at constant ``rate`` switched on at ``t = 0`` with the material at rest.
-    ``adjoint=diffrax.ForwardMode()`` enables ``jax.jacfwd`` through the solve."""
-    _check_model(model)
+    ``adjoint=diffrax.ForwardMode()`` enables ``jax.jacfwd`` through the solve. With
+    ``throw=False`` a failed solve (``max_steps``) returns non-finite values instead of
+    raising (the fits use this: their compiled code then has no host callback and goes to
+    the persistent compilation cache)."""
+    _check_model(model, "start-up shear")
     rate = _scalar(rate, "rate")
     ts = _check_times(ts)
     L = shear_gradient(rate)
-    A, s = _constant_flow(model, L, ts, jnp.eye(3), rtol, atol, max_steps, adjoint,
-                          solver)
+    A, s = _constant_flow(model, L, ts, rest_state(model), rtol, atol, max_steps, adjoint,
+                          solver, throw)
     return StartupShear(t=ts, sigma_xy=s[:, 0, 1], n1=s[:, 0, 0] - s[:, 1, 1],
                         n2=s[:, 1, 1] - s[:, 2, 2], A=A)
 
 
 def startup_extension(model: AbstractMaterial, rate, ts, *, rtol=1e-9, atol=1e-11,
-                      max_steps=100_000, adjoint=None, solver=None) -> StartupExtension:
+                      max_steps=100_000, adjoint=None, solver=None,
+                      throw=True) -> StartupExtension:
     """Uniaxial extension at constant ``rate`` switched on at ``t = 0`` from rest."""
-    _check_model(model)
+    _check_model(model, "start-up extension")
     rate = _scalar(rate, "rate")
     if _concrete(rate) == 0:
         raise ValueError("rate must be nonzero for an extensional viscosity")
     ts = _check_times(ts)
     L = extension_gradient(rate)
-    A, s = _constant_flow(model, L, ts, jnp.eye(3), rtol, atol, max_steps, adjoint,
-                          solver)
+    A, s = _constant_flow(model, L, ts, rest_state(model), rtol, atol, max_steps, adjoint,
+                          solver, throw)
     return StartupExtension(t=ts, eta_e=(s[:, 2, 2] - s[:, 0, 0]) / rate, A=A)
 
 
 def step_strain(model: AbstractMaterial, strain, ts, *, rtol=1e-9, atol=1e-11,
-                max_steps=100_000, adjoint=None, solver=None) -> StepStrain:
+                max_steps=100_000, adjoint=None, solver=None, throw=True) -> StepStrain:
     """A shear strain ``strain`` applied instantaneously at ``t = 0``, then relaxation at rest.
 
     During the step relaxation has no time to act, so ``dA/ds = M A + A M^T`` with
     ``M = L_a`` of unit-strain shear gives ``A(0+) = expm(M) expm(M)^T`` (``F F^T`` for a = 1).
     The solvent's delta function at ``t = 0`` is not reported.
     """
-    _check_model(model)
+    _check_model(model, "a step strain")
     strain = _scalar(strain, "strain")
     ts = _check_times(ts)
-    M = slip_velocity_gradient(shear_gradient(strain), model.a)
-    E = jax.scipy.linalg.expm(M)
-    A0 = E @ E.T
+    A0 = _after_step(model, strain)
     A, s = _constant_flow(model, jnp.zeros((3, 3)), ts, A0, rtol, atol, max_steps, adjoint,
-                          solver)
+                          solver, throw)
     sxy = s[:, 0, 1]
     modulus = jnp.where(strain != 0, sxy / jnp.where(strain != 0, strain, 1.0), jnp.nan)
     return StepStrain(t=ts, sigma_xy=sxy, n1=s[:, 0, 0] - s[:, 1, 1],
                       n2=s[:, 1, 1] - s[:, 2, 2], modulus=modulus, A=A)
 
 
-@eqx.filter_jit
-def _saos(model, omegas):
+def _after_step(model, strain):
+    """A just after an instantaneous shear strain ``strain`` (relaxation has no time to act),
+    mode by mode: ``E E^T`` with ``E = expm(strain M)``, ``M`` the slip gradient of unit
+    shear. Since ``M^2 = -(1 - a^2)/4 P_xy`` (``P_xy`` the projector on the shear plane),
+
+        expm(strain M) = P_z + cos(w) P_xy + sin(w)/w strain M,   w^2 = (1 - a^2) strain^2/4,
+
+    in closed form (``I + strain M`` for a = +-1), cheap to compile and to differentiate."""
+    if isinstance(model, MultiMode):
+        return jnp.stack([_after_step(m, strain) for m in model.modes])
+    a = model.a
+    x = (1.0 - a**2) * strain**2 / 4.0
+    small = x < 1e-4  # Taylor to x^2: the next terms are below 1e-15
+    w = jnp.sqrt(jnp.where(small, 1.0, x))
+    c = jnp.where(small, 1.0 - x / 2.0 + x**2 / 24.0, jnp.cos(w))
+    sinc = jnp.where(small, 1.0 - x / 6.0 + x**2 / 120.0, jnp.sin(w) / w)
+    M = slip_velocity_gradient(shear_gradient(1.0), a)
+    E = jnp.diag(jnp.array([0.0, 0.0, 1.0])) + c * jnp.diag(jnp.array([1.0, 1.0, 0.0])) \
+        + sinc * strain * M
+    return E @ E.T
+
+
+def _saos_polymer(model, omegas):
+    """The polymer part of ``G' + i G''`` (one mode)."""
     eye6 = _pack(jnp.eye(3))
     J = jax.jacfwd(lambda v: _pack(model.relaxation_rate(_unpack(v))))(eye6)
     Ds = jax.jacfwd(lambda v: _pack(model.stress(_unpack(v))))(eye6)
-    S = _pack(shear_gradient(1.0) + shear_gradient(1.0).T)
-    b = model.a * S  # dA/dt at A = I per unit strain rate: L_a + L_a^T = a (L + L^T)
+    b = model.a * _pack(shear_gradient(1.0) + shear_gradient(1.0).T)
 
     def one(w):
         Ahat = jnp.linalg.solve(1j * w * jnp.eye(6) - J, 1j * w * b)
-        shat = Ds @ Ahat + 1j * w * model.eta_s * S
-        return shat[1]  # the xy entry of the packed (xx, xy, xz, yy, yz, zz)
+        return (Ds @ Ahat)[1]  # the xy entry of the packed (xx, xy, xz, yy, yz, zz)
 
-    g = jax.vmap(one)(omegas)
+    return jax.vmap(one)(omegas)
+
+
+@eqx.filter_jit
+def _saos(model, omegas):
+    modes = model.modes if isinstance(model, MultiMode) else (model,)
+    g = sum(_saos_polymer(m, omegas) for m in modes) + 1j * omegas * model.eta_s
     return jnp.real(g), jnp.imag(g)
 
 
@@ -378,10 +436,208 @@ def saos(model: AbstractMaterial, omegas) -> SAOS:
     with ``J`` the Jacobian of ``f/lam`` at ``I`` (by autodiff); then
     ``G' + i G'' = (Dsigma_p(I)[A_hat])_xy + i w eta_s``.
     """
-    _check_model(model)
+    _check_model(model, "SAOS")
     omegas = _check_rates(omegas, "omegas", positive=True)
     gs, gl = _saos(model, omegas)
     return SAOS(omega=omegas, g_storage=gs, g_loss=gl)
+
+
+# --------------------------------------------------------------------------- creep
+
+
+class Creep(eqx.Module, strict=True):
+    """Creep: the shear stress ``stress`` is switched on at ``t = 0`` and held. ``strain``
+    and ``rate`` are the shear strain and rate, ``compliance = strain / stress`` is J(t)."""
+
+    t: Array
+    strain: Array
+    rate: Array
+    compliance: Array
+    A: Array
+
+
+def _shear_stress_of(model):
+    return lambda A: model.stress(A)[0, 1]
+
+
+@eqx.filter_jit
+def _creep(model, stress, ts, rtol, atol, max_steps, adjoint, solver, throw):
+    S = _shear_stress_of(model)
+    polymer_only = ~(model.eta_s > 0)
+
+    # Without solvent the stress can only be carried elastically: an instantaneous strain
+    # g0 with S(A(g0)) = stress (Newton from the linear estimate stress / G0).
+    def jump_stress(g):
+        return S(_after_step(model, g))
+
+    def newton(_, g):
+        value, slope = jax.value_and_grad(jump_stress)(g)
+        return g - (value - stress) / slope
+
+    g = jax.lax.fori_loop(0, 30, newton, stress / jax.grad(jump_stress)(0.0))
+    g0 = jnp.where(polymer_only, g, 0.0)
+    A0 = _after_step(model, g0)
+
+    def shear_rate(A):
+        # with solvent: stress = eta_s rate + S(A); without: d S(A)/dt = 0, i.e.
+        # S'(A)[rate B + R] = 0 with dA/dt = rate B + R (B: per unit rate, R: relaxation)
+        R = conformation_rate(model, A, jnp.zeros((3, 3)))
+        B = conformation_rate(model, A, shear_gradient(1.0)) - R
+        dS_R = jax.jvp(S, (A,), (R,))[1]
+        dS_B = jax.jvp(S, (A,), (B,))[1]
+        eta = jnp.where(polymer_only, 1.0, model.eta_s)
+        return jnp.where(polymer_only, -dS_R / dS_B, (stress - S(A)) / eta)
+
+    def rhs(t, y, args):
+        A, _ = y
+        r = shear_rate(A)
+        return conformation_rate(model, A, shear_gradient(r)), r
+
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(rhs),
+        default_solver() if solver is None else solver,
+        0.0, ts[-1], None, (A0, g0),
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        max_steps=max_steps,
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        throw=throw,
+    )
+    A, strain = sol.ys
+    return A, strain, jax.vmap(shear_rate)(A)
+
+
+def creep(model: AbstractMaterial, stress, ts, *, rtol=1e-9, atol=1e-11, max_steps=100_000,
+          adjoint=None, solver=None, throw=True) -> Creep:
+    """Shear creep under the constant stress ``stress`` applied at ``t = 0`` to the material
+    at rest.
+
+    With a solvent (``eta_s > 0``) the rate follows from ``stress = eta_s gammadot + S(A)``
+    (``S`` the polymer shear stress) and the strain starts at 0. Without one the stress is
+    first carried by an instantaneous elastic strain ``g0`` with ``S(A(g0)) = stress`` (A
+    after a step strain, see :func:`step_strain`) and then ``dS(A)/dt = 0`` fixes the rate.
+    For Oldroyd-B this gives ``J(t) = t/eta0 + eta_p lam / eta0^2 (1 - exp(-t eta0 /
+    (eta_s lam)))`` with ``eta_p = G lam``, ``eta0 = eta_s + eta_p``, and ``1/G + t/(G lam)``
+    at ``eta_s = 0``. A small ``eta_s`` makes the problem stiff (time scale ``eta_s / G``):
+    pass ``solver=diffrax.Kvaerno4()`` then.
+    """
+    _check_model(model, "creep")
+    stress = _scalar(stress, "stress")
+    if _concrete(stress) == 0:
+        raise ValueError("stress must be nonzero for a creep test")
+    ts = _check_times(ts)
+    A, strain, rate = _creep(model, stress, ts, rtol, atol, max_steps, adjoint, solver, throw)
+    return Creep(t=ts, strain=strain, rate=rate, compliance=strain / stress, A=A)
+
+
+# --------------------------------------------------------------------------- LAOS
+
+
+class LAOS(eqx.Module, strict=True):
+    """Oscillatory shear of any amplitude from rest: ``strain = strain0 sin(omega t)``."""
+
+    t: Array
+    strain: Array
+    rate: Array
+    sigma_xy: Array
+    n1: Array
+    n2: Array
+    A: Array
+
+
+class LAOSHarmonics(eqx.Module, strict=True):
+    """The periodic state of LAOS, over one period, and its Fourier harmonics.
+
+    ``sigma_xy = strain0 sum_n [G'_n sin(n w t) + G''_n cos(n w t)]`` over the odd harmonics
+    ``n`` (``g_storage[k]``, ``g_loss[k]`` for ``n = harmonics[k]``; ``n = 1`` gives G' and
+    G'' of SAOS as ``strain0 -> 0``); ``intensity`` is ``I_n / I_1``. ``n1`` is even in time:
+    ``n1_mean`` and its ``n = 2, 4, ...`` sine and cosine amplitudes ``n1_sin``, ``n1_cos``.
+    ``t``, ``strain``, ``rate``, ``sigma_xy`` and ``n1`` over the last period give the
+    Lissajous curves.
+    """
+
+    harmonics: Array
+    g_storage: Array
+    g_loss: Array
+    intensity: Array
+    even_harmonics: Array
+    n1_mean: Array
+    n1_sin: Array
+    n1_cos: Array
+    t: Array
+    strain: Array
+    rate: Array
+    sigma_xy: Array
+    n1: Array
+
+
+def _oscillation(strain0, omega):
+    return lambda t, args: shear_gradient(strain0 * omega * jnp.cos(omega * t))
+
+
+@eqx.filter_jit
+def _laos(model, strain0, omega, ts, rtol, atol, max_steps, adjoint, solver, throw):
+    flow = _oscillation(strain0, omega)
+    sol = solve_flow(model, flow, ts, t0=0.0, rtol=rtol, atol=atol, max_steps=max_steps,
+                     adjoint=adjoint, solver=solver, throw=throw)
+    stress = jax.vmap(lambda A, t: _total_stress(model, A, flow(t, None)))(sol.A, ts)
+    return sol.A, stress
+
+
+def laos(model: AbstractMaterial, strain, omega, ts, *, rtol=1e-9, atol=1e-11,
+         max_steps=100_000, adjoint=None, solver=None, throw=True) -> LAOS:
+    """Large-amplitude oscillatory shear started from rest at ``t = 0``: the shear strain is
+    ``strain sin(omega t)``, the rate ``strain omega cos(omega t)``; stresses at ``ts``."""
+    _check_model(model, "LAOS")
+    strain, omega = _scalar(strain, "strain"), _scalar(omega, "omega")
+    if _concrete(strain) == 0:
+        raise ValueError("the strain amplitude must be nonzero")
+    if _concrete(omega) is not None and not _concrete(omega) > 0:
+        raise ValueError("omega must be positive")
+    ts = _check_times(ts)
+    A, s = _laos(model, strain, omega, ts, rtol, atol, max_steps, adjoint, solver, throw)
+    return LAOS(t=ts, strain=strain * jnp.sin(omega * ts),
+                rate=strain * omega * jnp.cos(omega * ts), sigma_xy=s[:, 0, 1],
+                n1=s[:, 0, 0] - s[:, 1, 1], n2=s[:, 1, 1] - s[:, 2, 2], A=A)
+
+
+def laos_harmonics(model: AbstractMaterial, strain, omega, *, cycles=None, points=256,
+                   n_harmonics=5, rtol=1e-10, atol=1e-12, max_steps=1_000_000,
+                   solver=None) -> LAOSHarmonics:
+    """The periodic LAOS state and its harmonics (see :class:`LAOSHarmonics`).
+
+    The oscillation runs from rest for ``cycles`` periods (default: enough for the longest
+    relaxation time to decay by 20 e-foldings, ``exp(-20) = 2e-9``; one for an elastic
+    solid) and the last one is sampled at ``points`` equispaced times for the FFT;
+    ``n_harmonics`` odd (and as many even) harmonics are reported.
+    """
+    _check_model(model, "LAOS")
+    omega_v = float(_scalar(omega, "omega"))
+    if not omega_v > 0:
+        raise ValueError("omega must be positive")
+    period = 2 * np.pi / omega_v
+    if cycles is None:
+        lam = float(_longest_time(model))
+        cycles = max(2, int(np.ceil(20 * lam / period)) + 1)
+    if points < 4 * n_harmonics + 2:
+        raise ValueError(f"points must be at least {4 * n_harmonics + 2} for {n_harmonics} "
+                         f"odd harmonics")
+    t_last = (cycles - 1) * period + period * np.arange(points) / points
+    r = laos(model, strain, omega_v, t_last, rtol=rtol, atol=atol, max_steps=max_steps,
+             solver=solver)
+    c = jnp.fft.rfft(r.sigma_xy) * 2.0 / points  # sigma = sum Re(c_n e^{i n w t'})
+    phase = jnp.exp(1j * jnp.arange(c.size) * omega_v * t_last[0])  # t' = t - t_last[0]
+    c = c / phase
+    odd = np.arange(1, 2 * n_harmonics, 2)
+    # Re(c e^{i n w t}) = Re(c) cos - Im(c) sin
+    g_storage, g_loss = -jnp.imag(c[odd]) / strain, jnp.real(c[odd]) / strain
+    d = jnp.fft.rfft(r.n1) * 2.0 / points / phase
+    even = np.arange(2, 2 * n_harmonics + 1, 2)
+    return LAOSHarmonics(
+        harmonics=jnp.asarray(odd), g_storage=g_storage, g_loss=g_loss,
+        intensity=jnp.abs(c[odd]) / jnp.abs(c[1]), even_harmonics=jnp.asarray(even),
+        n1_mean=jnp.real(d[0]) / 2.0, n1_sin=-jnp.imag(d[even]), n1_cos=jnp.real(d[even]),
+        t=r.t, strain=r.strain, rate=r.rate, sigma_xy=r.sigma_xy, n1=r.n1)
 
 
 # --------------------------------------------------------------------------- CaBER
@@ -412,7 +668,7 @@ def _caber(model, ts, gamma, R0, capillary_factor, r_min, rtol, atol, max_steps,
         0.0,
         ts[-1],
         None,
-        (jnp.log(R0), jnp.eye(3)),
+        (jnp.log(R0), rest_state(model)),
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
         event=diffrax.Event([thin, blown], root_finder=optx.Newton(rtol=1e-12, atol=1e-12)),
@@ -427,10 +683,11 @@ def _caber(model, ts, gamma, R0, capillary_factor, r_min, rtol, atol, max_steps,
     success = hit | (sol.result == diffrax.RESULTS.successful)
     after = ~jnp.isfinite(logR)
     safe_logR = jnp.where(after, 0.0, logR)
-    safe_A = jnp.where(after[:, None, None], jnp.eye(3), A)
+    gone = after.reshape(after.shape + (1,) * (A.ndim - 1))
+    safe_A = jnp.where(gone, rest_state(model), A)
     radius = jnp.where(after, jnp.where(hit, 0.0, jnp.nan), jnp.exp(safe_logR))
     rate = jnp.where(after, jnp.nan, jax.vmap(strain_rate)(safe_logR, safe_A))
-    A = jnp.where(after[:, None, None], jnp.nan, A)
+    A = jnp.where(gone, jnp.nan, A)
     t_break = jnp.where(hit, sol.ts[1][-1], jnp.inf)
     return radius, rate, A, t_break, success
 
@@ -461,7 +718,7 @@ def caber(model: AbstractMaterial, ts, *, gamma=1.0, R0=1.0, capillary_factor=1.
     down to R ~ 1e-5 R0 and a Newtonian one to ``r_min = 1e-4``; below that the step count
     explodes and the run stops with ``success = False`` (radii NaN), never with wrong data.
     """
-    _check_model(model)
+    _check_model(model, "CaBER")
     eta_s = _concrete(model.eta_s)
     if eta_s is not None and not eta_s > 0:
         raise ValueError("caber needs a solvent viscosity eta_s > 0 (the force balance "
@@ -474,7 +731,7 @@ def caber(model: AbstractMaterial, ts, *, gamma=1.0, R0=1.0, capillary_factor=1.
     if not 0 < r_min < 1:
         raise ValueError("r_min must be in (0, 1) (a fraction of R0)")
     radius, rate, A, t_break, success = _caber(model, ts, gamma, R0, capillary_factor,
-                                         r_min * R0, rtol, atol, max_steps, adjoint,
-                          solver)
+                                               r_min * R0, rtol, atol, max_steps, adjoint,
+                                               solver)
     return Caber(t=ts, radius=radius, strain_rate=rate, A=A, t_breakup=t_break,
                  success=success)

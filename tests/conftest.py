@@ -1,3 +1,5 @@
+import os
+
 import jax
 import numpy as np
 import pytest
@@ -5,6 +7,9 @@ import pytest
 import jaxvisco  # noqa: F401  (enables x64)
 
 jax.config.update("jax_enable_x64", True)
+# the CLI's persistent cache stays out of the user's home folder: tests that measure it pass
+# --cache-dir (subprocesses inherit this)
+os.environ.setdefault("JAXVISCO_COMPILE_CACHE", "0")
 
 
 @pytest.fixture

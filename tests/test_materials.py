@@ -72,6 +72,15 @@ def _appendix_dissipation(name, m, A):
     if name == "giesekus":
         AA = np.sum(A * A, axis=(1, 2))
         return G / (2 * lam) * (I1 - 3) + G * float(m.alpha) / (2 * lam) * (AA - 2 * I1 + 3)
+    if name.startswith("ptt"):  # W_1 tr(-f)/lam = G/(2 lam) Y (I1 - 3)
+        x = float(m.epsilon) * (I1 - 3)
+        Y = 1 + x if m.kind == "linear" else np.exp(x)
+        return G / (2 * lam) * Y * (I1 - 3)
+    if name == "rolie-poly":
+        ratio, beta, delta = lam / float(m.tau_R), float(m.beta), float(m.delta)
+        stretch = 1 - np.sqrt(3 / I1)
+        return G / (2 * lam) * ((I1 - 3) + 2 * ratio * stretch
+                                * (I1 + beta * (I1 / 3) ** delta * (I1 - 3)))
     raise KeyError(name)
 
 
@@ -82,6 +91,9 @@ MODELS = {
     "fene-p": jv.FENEP(1.7, 2.5, 8.0),
     "fene-cr": jv.FENECR(1.7, 2.5, 8.0),
     "giesekus": jv.Giesekus(1.7, 2.5, 0.35),
+    "ptt": jv.PTT(1.7, 2.5, 0.3, xi=0.2),
+    "ptt-linear": jv.PTT(1.7, 2.5, 0.3, kind="linear"),
+    "rolie-poly": jv.RoliePoly(1.7, 2.5, 0.4, beta=0.5),
 }
 
 
@@ -103,6 +115,28 @@ def test_dissipation_nonnegative(name, rng):
     if hasattr(m, "L"):
         A = A[np.trace(A, axis1=1, axis2=2) < float(m.L) ** 2]
     assert np.all(np.asarray(m.dissipation(A)) >= -1e-14)
+
+
+def test_ptt_stress_is_slip_times_neo_hookean(rng):
+    """PTT with Gordon-Schowalter slip xi: a = 1 - xi and sigma_p = a G (A - I)."""
+    A = random_spd(rng, 50)
+    m = jv.PTT(1.7, 2.5, 0.3, xi=0.2)
+    np.testing.assert_allclose(m.stress(A), 0.8 * 1.7 * (A - np.eye(3)), atol=RT)
+
+
+def test_new_models_check_their_parameters():
+    for make, match in [(lambda: jv.PTT(1.0, 1.0, -0.1), "epsilon"),
+                        (lambda: jv.PTT(1.0, 1.0, 0.1, xi=2.5), "xi"),
+                        (lambda: jv.PTT(1.0, 1.0, 0.1, kind="quadratic"), "kind"),
+                        (lambda: jv.RoliePoly(1.0, 1.0, 0.0), "tau_R"),
+                        (lambda: jv.RoliePoly(1.0, np.inf, 0.1), "lam"),
+                        (lambda: jv.RoliePoly(1.0, 1.0, 0.1, beta=-1.0), "beta"),
+                        (lambda: jv.MultiMode([jv.OldroydB(1.0, 1.0, eta_s=0.1)]), "solvent"),
+                        (lambda: jv.MultiMode([]), "at least one"),
+                        (lambda: jv.CarreauYasuda(1.0, 0.0, 1.0, 2.0, -0.5), "n"),
+                        (lambda: jv.HerschelBulkley(-1.0, 1.0, 0.5), "tau_y")]:
+        with pytest.raises(ValueError, match=match):
+            make()
 
 
 def test_custom_energy_and_relaxation_by_autodiff(rng):

@@ -298,3 +298,116 @@ def test_protocols_vmap_over_the_rate():
             jnp.array([v, 2 * v]))
         looped = np.stack([getattr(fn(m, r, ts), field) for r in (v, 2 * v)])
         np.testing.assert_allclose(batched, looped, rtol=1e-12, atol=1e-14)
+
+
+# --------------------------------------------------------------------------- new models
+
+
+def test_ptt_steady_shear_closed_form():
+    """xi = 0 steady shear: A_yy = 1, A_xy = Wi / Y, I1 - 3 = 2 (Wi / Y)^2, so the linear PTT
+    has Y^3 - Y^2 - 2 eps Wi^2 = 0 (one real root > 1) and sigma_xy = G Wi / Y."""
+    Gp, lam, eps = 1.5, 2.0, 0.25
+    rates = np.array([0.1, 1.0, 10.0])
+    r = rh.steady_shear(jv.PTT(Gp, lam, eps, kind="linear"), rates)
+    for rate, sxy in zip(rates, np.asarray(r.sigma_xy)):
+        wi = lam * rate
+        Y = brentq(lambda y: y**3 - y**2 - 2 * eps * wi**2, 1.0, 10.0 + wi, xtol=1e-15)
+        assert sxy == pytest.approx(Gp * wi / Y, rel=STEADY_RTOL)
+    # epsilon = 0 is Oldroyd-B
+    r0 = rh.steady_shear(jv.PTT(Gp, lam, 0.0), rates)
+    np.testing.assert_allclose(r0.sigma_xy, Gp * lam * rates, rtol=STEADY_RTOL)
+
+
+def test_rolie_poly_linear_response_is_maxwell():
+    """The stretch term is isotropic to first order about A = I (1 - sqrt(3/I1) ~ (I1-3)/6),
+    so SAOS of Rolie-Poly is that of a Maxwell mode (G, tau_d) for any tau_R, beta."""
+    w = np.geomspace(0.01, 100, 9)
+    rp = rh.saos(jv.RoliePoly(1.3, 0.8, 0.05, beta=0.7), w)
+    ob = rh.saos(jv.OldroydB(1.3, 0.8), w)
+    np.testing.assert_allclose(rp.g_storage, ob.g_storage, rtol=1e-12)
+    np.testing.assert_allclose(rp.g_loss, ob.g_loss, rtol=1e-12)
+    # steady shear thins below the zero-shear viscosity G tau_d = 10 as Wi_d = tau_d rate
+    # grows (steady states at Wi_d < 0.1 are not found: see RoliePoly)
+    eta = np.asarray(rh.steady_shear(jv.RoliePoly(1.0, 10.0, 0.5, beta=0.5),
+                                     [0.01, 1.0, 10.0]).eta)
+    assert eta[2] < eta[1] < eta[0] < 10.0 and eta[0] > 9.5
+
+
+# --------------------------------------------------------------------------- creep
+
+
+@pytest.mark.parametrize("eta_s", [0.0, 0.3])
+def test_oldroyd_b_creep_compliance(eta_s):
+    """Oldroyd-B shear is linear (A_yy = 1), so its creep compliance is Jeffreys':
+    J = t/eta0 + eta_p lam/eta0^2 (1 - exp(-t eta0/(eta_s lam))), and 1/G + t/(G lam) at
+    eta_s = 0, whatever the stress."""
+    Gp, lam, stress = 2.0, 1.5, 0.7
+    ts = np.linspace(0.0, 5.0, 11)
+    r = rh.creep(jv.OldroydB(Gp, lam, eta_s=eta_s), stress, ts)
+    eta_p = Gp * lam
+    eta0 = eta_s + eta_p
+    if eta_s == 0:
+        J = 1 / Gp + ts / (Gp * lam)
+    else:
+        J = ts / eta0 + eta_p * lam / eta0**2 * (1 - np.exp(-ts * eta0 / (eta_s * lam)))
+    np.testing.assert_allclose(r.compliance, J, rtol=TRANSIENT_RTOL, atol=1e-12)
+    np.testing.assert_allclose(r.strain, stress * J, rtol=TRANSIENT_RTOL, atol=1e-12)
+
+
+def test_creep_ends_on_the_flow_curve():
+    """A Giesekus fluid under a stress below its maximum flows at the steady-shear rate of
+    that stress once it has crept for many relaxation times."""
+    m = jv.Giesekus(2.0, 0.5, 0.3, eta_s=0.05)
+    r = rh.creep(m, 1.0, np.array([0.0, 30.0]))
+    s = rh.steady_shear(m, [float(r.rate[-1])])
+    assert float(s.sigma_xy[0]) == pytest.approx(1.0, rel=1e-6)
+
+
+# --------------------------------------------------------------------------- LAOS
+
+
+def test_oldroyd_b_laos_harmonics():
+    """Oldroyd-B shear stress is linear in the strain history: the first harmonic is SAOS
+    and the odd higher ones vanish. N1 = G (A_xx - 1) with dA_xx/dt = 2 rate A_xy -
+    (A_xx - 1)/lam: with rate = Re(R e^{iwt}), R = w g0, and A_xy = Re(X e^{iwt}),
+    X = R lam/(1 + i w lam), its mean is G lam Re(R conj X) and its second harmonic
+    G R X / (2 i w + 1/lam)."""
+    Gp, lam, eta_s, g0, w = 2.0, 1.5, 0.1, 3.0, 2.0
+    m = jv.OldroydB(Gp, lam, eta_s=eta_s)
+    h = rh.laos_harmonics(m, g0, w)
+    s = rh.saos(m, [w])
+    # the periodic state is reached to exp(-20) = 2e-9 (the default number of cycles)
+    tol = 1e-7
+    assert float(h.g_storage[0]) == pytest.approx(float(s.g_storage[0]), rel=tol)
+    assert float(h.g_loss[0]) == pytest.approx(float(s.g_loss[0]), rel=tol)
+    assert np.all(np.abs(np.asarray(h.intensity[1:])) < tol)
+    R = w * g0
+    X = R * lam / (1 + 1j * w * lam)
+    second = Gp * R * X / (2j * w + 1 / lam)
+    assert float(h.n1_mean) == pytest.approx(Gp * lam * np.real(R * np.conj(X)), rel=tol)
+    assert float(h.n1_cos[0]) == pytest.approx(np.real(second), rel=tol)
+    assert float(h.n1_sin[0]) == pytest.approx(-np.imag(second), rel=tol)
+
+
+def test_giesekus_laos_is_nonlinear_and_tends_to_saos():
+    """Giesekus: a third harmonic grows like strain^2 and the first tends to SAOS."""
+    m = jv.Giesekus(1.0, 1.0, 0.3)
+    s = rh.saos(m, [1.0])
+    small, large = (rh.laos_harmonics(m, g, 1.0) for g in (0.01, 1.0))
+    assert float(small.g_storage[0]) == pytest.approx(float(s.g_storage[0]), rel=1e-3)
+    assert float(large.intensity[1]) > 1e-3
+    assert float(small.intensity[1]) < 1e-3 * float(large.intensity[1])
+
+
+@pytest.mark.parametrize("a", [1.0, 0.6, 0.0, -1.0])
+def test_step_state_closed_form_is_the_matrix_exponential(a):
+    """expm(g M_a) in closed form (M_a^2 = -(1 - a^2)/4 P_xy) against scipy's expm."""
+    from scipy.linalg import expm
+
+    from jaxvisco._kinematics import shear_gradient, slip_velocity_gradient
+    from jaxvisco._rheometry import _after_step
+
+    for g in (0.003, 0.7, 3.0):
+        E = expm(np.asarray(slip_velocity_gradient(shear_gradient(g), a)))
+        np.testing.assert_allclose(_after_step(jv.JohnsonSegalman(1.0, 1.0, a), g), E @ E.T,
+                                   atol=1e-14)
