@@ -8,29 +8,12 @@ import math
 import os
 import signal
 import sys
-import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
-MODELS = {
-    "oldroyd-b": ("OldroydB", ("G", "lam", "eta_s")),
-    "ucm": ("OldroydB", ("G", "lam", "eta_s")),
-    "oldroyd-a": ("OldroydA", ("G", "lam", "eta_s")),
-    "lcm": ("OldroydA", ("G", "lam", "eta_s")),
-    "fene-p": ("FENEP", ("G", "lam", "L", "eta_s")),
-    "fene-cr": ("FENECR", ("G", "lam", "L", "eta_s")),
-    "giesekus": ("Giesekus", ("G", "lam", "alpha", "eta_s")),
-    "johnson-segalman": ("JohnsonSegalman", ("G", "lam", "a", "eta_s")),
-}
-DEFAULTS = {"G": 1.0, "lam": 1.0, "eta_s": 0.0, "L": 10.0, "alpha": 0.3, "a": 0.8}
-# a starting value for a fitted parameter whose default sits on its bound
-FIT_START = {"eta_s": 0.1}
-
-
-class CLIError(Exception):
-    pass
+from ._clifit import MODELS
+from ._cliutil import CLIError, _probe, _write_json
 
 
 class _Parser(argparse.ArgumentParser):
@@ -97,30 +80,6 @@ OUTPUT_FILES = ("arguments.json", "checkpoint.npz", "history.csv", "snapshots.np
 LOCK = ".jaxvisco.lock"
 
 
-def _probe(folder: Path, flag: str, shown: Path) -> None:
-    """Make ``folder`` (and its parents) and write a scratch file there, or refuse."""
-    for parent in (folder, *folder.parents):
-        if parent.exists():
-            if not parent.is_dir():
-                raise CLIError(f"{flag} {shown}: {parent} is a file, not a folder")
-            break
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".jaxvisco-probe-")
-        os.close(fd)
-        os.unlink(tmp)
-    except OSError as e:
-        raise CLIError(f"{flag} {shown}: cannot write in {folder} ({e.strerror})") from None
-
-
-def _check_target(path: Path, flag: str) -> None:
-    """Refuse a file target that cannot be written, before any computing: a folder in its
-    place, a parent that is a file, or no permission to write."""
-    if path.is_dir():
-        raise CLIError(f"{flag} {path}: is a folder, not a file")
-    _probe(path.parent, flag, path)
-
-
 def _check_out(out: Path, *, overwrite: bool, resume: bool = False) -> None:
     """Refuse an output folder that cannot be written or that already holds results."""
     if out.exists() and not out.is_dir():
@@ -177,407 +136,9 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _write_json(path: Path, data) -> None:
-    from ._threadrun import _write_atomic
-
-    text = json.dumps(data, indent=2, allow_nan=False)
-    _write_atomic(path, lambda tmp: Path(tmp).write_text(text))
 
 
-def _assignments(text: str | None, what: str) -> dict:
-    out = {}
-    if not text:
-        return out
-    for item in text.split(","):
-        if "=" not in item:
-            raise CLIError(f"{what}: expected NAME=VALUE, got {item!r}")
-        k, v = item.split("=", 1)
-        try:
-            out[k.strip()] = float(v)
-        except ValueError:
-            raise CLIError(f"{what}: {k.strip()} has a non-numeric value {v!r}") from None
-    return out
 
-
-# units a rheometer export may name, as factors to SI (a frequency in Hz becomes an angular
-# frequency: omega = 2 pi f)
-UNITS = {"": 1.0, "-": 1.0, "1": 1.0, "s": 1.0, "ms": 1e-3, "min": 60.0, "h": 3600.0,
-         "pa": 1.0, "kpa": 1e3, "mpa": 1e6, "gpa": 1e9,
-         "1/s": 1.0, "s-1": 1.0, "s^-1": 1.0, "rad/s": 1.0, "hz": 2 * math.pi,
-         "pa.s": 1.0, "pa s": 1.0, "pa·s": 1.0, "mpa.s": 1e-3, "mpa s": 1e-3, "mpa·s": 1e-3,
-         "m": 1.0, "mm": 1e-3, "um": 1e-6, "µm": 1e-6, "n/m": 1.0, "mn/m": 1e-3}
-
-
-def read_csv(path: Path, protocol: str) -> tuple[np.ndarray, dict]:
-    """Read a data file: a header row, an optional units row, then numbers; first column
-    ``t``/``rate``/``omega``.
-
-    Comma-, semicolon- or tab-separated (taken from the header line); with semicolons or tabs
-    a decimal comma is read as a point. A units row (``s``, ``Pa``, ``1/s``, ``Hz``, ``mPa.s``,
-    ... see ``UNITS``; empty for none) converts every column to SI. Lines starting with ``#``
-    are comments; a UTF-8 byte-order mark and trailing separators are ignored."""
-    from ._fit import PROTOCOLS
-
-    xname, _, _, observables = PROTOCOLS[protocol]
-    try:
-        raw = path.read_bytes()
-    except OSError as e:
-        raise CLIError(f"cannot read {path}: {e.strerror}") from None
-    try:
-        text = raw.decode("utf-8-sig")  # a byte-order mark (spreadsheet exports) is dropped
-    except UnicodeDecodeError as e:
-        line = raw[:e.start].count(b"\n") + 1
-        raise CLIError(f"{path}, line {line}: not UTF-8 text (byte {raw[e.start]:#x}); save "
-                       f"the file as UTF-8") from None
-    lines = text.splitlines()
-    lines = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.startswith("#")]
-    if not lines:
-        raise CLIError(f"{path}: the file is empty")
-    first = lines[0][1]
-    sep = "\t" if "\t" in first else ";" if ";" in first else ","
-
-    def cells_of(ln):  # a trailing separator (spreadsheet exports) adds no column
-        cells = [c.strip() for c in ln.split(sep)]
-        while len(cells) > 1 and cells[-1] == "":
-            cells.pop()
-        return cells
-
-    def number(c):
-        return float(c.replace(",", ".") if sep != "," else c)
-
-    header = cells_of(first)
-    if header[0] != xname:
-        raise CLIError(f"{path}: the first column must be {xname!r} for protocol {protocol!r}, "
-                       f"found {header[0]!r}")
-    if len(header) < 2:
-        raise CLIError(f"{path}: no observable columns after {xname!r}")
-    for h in header[1:]:
-        base = h[:-4] if h.endswith("_err") else h
-        if base not in observables:
-            raise CLIError(f"{path}: column {h!r} is not an observable of {protocol!r} "
-                           f"(expected any of {', '.join(observables)}, or NAME_err for "
-                           f"its standard deviations)")
-        if h.endswith("_err") and base not in header:
-            raise CLIError(f"{path}: column {h!r} has no column {base!r} to go with")
-    if len(set(header)) != len(header):
-        raise CLIError(f"{path}: a column name appears twice")
-    body = lines[1:]
-    factors = [1.0] * len(header)
-    if body:
-        lineno, ln = body[0]
-        cells = cells_of(ln)
-        try:
-            [number(c) for c in cells]
-            units = None
-        except ValueError:  # not numbers: a units row
-            units = [c.strip("[]() ").lower() for c in cells] + [""] * (len(header) - len(cells))
-        if units is not None:
-            for h, u in zip(header, units):
-                if u not in UNITS:
-                    raise CLIError(f"{path}, line {lineno}: unknown unit {u!r} of column {h!r} "
-                                   f"(known: s, ms, min, Pa, kPa, MPa, 1/s, rad/s, Hz, Pa.s, "
-                                   f"mPa.s, m, mm, um, N/m)")
-            factors = [UNITS[u] for u in units[:len(header)]]
-            body = body[1:]
-    rows = []
-    for lineno, ln in body:
-        cells = cells_of(ln)
-        if len(cells) != len(header):
-            raise CLIError(f"{path}, line {lineno}: expected {len(header)} values, "
-                           f"found {len(cells)}")
-        try:
-            row = [number(c) * f for c, f in zip(cells, factors)]
-        except ValueError:
-            raise CLIError(f"{path}, line {lineno}: a value is not a number: {ln!r}") from None
-        if not all(math.isfinite(v) for v in row):
-            raise CLIError(f"{path}, line {lineno}: non-finite value")
-        rows.append(row)
-    if len(rows) < 2:
-        raise CLIError(f"{path}: need at least two data rows")
-    data = np.array(rows)
-    return data[:, 0], {h: data[:, j] for j, h in enumerate(header) if j > 0}
-
-
-def split_errors(columns: dict) -> tuple[dict, dict | None]:
-    """``{name: values}`` and ``{name: standard deviations}`` from the ``NAME_err`` columns."""
-    data = {k: v for k, v in columns.items() if not k.endswith("_err")}
-    sigma = {k[:-4]: v for k, v in columns.items() if k.endswith("_err")}
-    return data, sigma or None
-
-
-def _build_model(name, values):
-    import jaxvisco
-
-    cls_name, fields = MODELS[name]
-    return getattr(jaxvisco, cls_name)(**{f: values[f] for f in fields})
-
-
-PROTOCOL_OPTIONS = {"startup-shear": ("rate",), "startup-extension": ("rate",),
-                    "step-strain": ("strain",), "caber": ("gamma", "R0")}
-
-
-def _experiment(path: Path, protocol: str, options: dict, where: str):
-    """One experiment from a data file, its protocol and its conditions."""
-    import jaxvisco
-
-    from ._fit import PROTOCOLS
-
-    if protocol not in PROTOCOLS:
-        raise CLIError(f"{where}: unknown protocol {protocol!r}; choose from "
-                       f"{', '.join(PROTOCOLS)}")
-    allowed = PROTOCOL_OPTIONS.get(protocol, ())
-    for k in options:
-        if k not in allowed:
-            raise CLIError(f"{where}: {k} does not apply to protocol {protocol}"
-                           + (f" (it takes {', '.join(allowed)})" if allowed else ""))
-    for k in PROTOCOL_OPTIONS.get(protocol, ()):
-        if k in ("rate", "strain"):
-            if k not in options:
-                raise CLIError(f"{where}: protocol {protocol} needs {k}")
-            if options[k] == 0 or not math.isfinite(options[k]):
-                raise CLIError(f"{where}: {k} = {options[k]:g} is no {protocol} test")
-        elif k in options and not (math.isfinite(options[k]) and options[k] > 0):
-            raise CLIError(f"{where}: {k} must be positive and finite")
-    x, columns = read_csv(path, protocol)
-    data, sigma = split_errors(columns)
-    if not data:
-        raise CLIError(f"{path}: no observable columns, only errors")
-    try:
-        return jaxvisco.Experiment(protocol, x, data, sigma=sigma, **options)
-    except ValueError as e:
-        raise CLIError(f"{path}: {e}") from None
-
-
-def _data_spec(spec: str):
-    """``PATH:PROTOCOL[:name=value,...]`` -> (path, protocol, options)."""
-    parts = spec.split(":")
-    if len(parts) < 2 or not parts[0] or not parts[1]:
-        raise CLIError(f"--data {spec}: expected PATH:PROTOCOL[:name=value,...]")
-    options = _assignments(":".join(parts[2:]), f"--data {spec}") if len(parts) > 2 else {}
-    return Path(parts[0]), parts[1], options
-
-
-def _json_number(v):
-    v = float(v)
-    return v if math.isfinite(v) else None
-
-
-def cmd_fit(args) -> int:
-    import jaxvisco
-
-    given = getattr(args, "_given", set())
-    if args.model not in MODELS:
-        raise CLIError(f"unknown model {args.model!r}; choose from {', '.join(MODELS)}")
-    fields = MODELS[args.model][1]
-    names = [n.strip() for n in args.fit.split(",") if n.strip()]
-    if not names:
-        raise CLIError("--fit names no parameter (e.g. --fit G,lam)")
-    twice = sorted({n for n in names if names.count(n) > 1})
-    if twice:
-        raise CLIError(f"--fit names {', '.join(twice)} twice")
-    for n in names:
-        if n not in fields:
-            raise CLIError(f"model {args.model} has no parameter {n!r} ({', '.join(fields)})")
-    fixed = _assignments(args.fixed, "--fixed")
-    init = _assignments(args.init, "--init")
-    for n in list(fixed) + list(init):
-        if n not in fields:
-            raise CLIError(f"model {args.model} has no parameter {n!r} ({', '.join(fields)})")
-    if set(fixed) & set(names):
-        raise CLIError("a parameter cannot be both fitted and fixed")
-    values = {f: DEFAULTS[f] for f in fields}
-    for n in names:
-        values[n] = init.get(n, FIT_START.get(n, DEFAULTS[n]))
-    values.update(fixed)
-    if args.model in ("ucm", "lcm"):
-        if "eta_s" in names:
-            raise CLIError(f"{args.model} has no solvent: fit oldroyd-b/oldroyd-a instead")
-        values["eta_s"] = 0.0
-    to_stdout = args.json == "-"
-    for flag, target in (("--json", None if to_stdout else args.json), ("--plot", args.plot)):
-        if target:
-            _check_target(Path(target), flag)
-
-    # the data: one file with --protocol and its flags, or repeated --data specs
-    if args.datasets and args.data:
-        raise CLIError("give the data either as one file with --protocol or as --data "
-                       "PATH:PROTOCOL[:...] options, not both")
-    if args.datasets:
-        for flag in ("protocol", "rate", "strain", "gamma", "R0"):
-            if flag in given:
-                raise CLIError(f"--{flag} belongs to the single-file form; with --data give "
-                               f"the conditions in the spec (PATH:PROTOCOL:rate=1)")
-        specs = [_data_spec(s) for s in args.datasets]
-    else:
-        if not args.data:
-            raise CLIError("no data: give a CSV file with --protocol, or --data "
-                           "PATH:PROTOCOL[:name=value,...]")
-        if not args.protocol:
-            raise CLIError("the single-file form needs --protocol")
-        allowed = PROTOCOL_OPTIONS.get(args.protocol, ())
-        for flag in ("rate", "strain", "gamma", "R0"):
-            if flag in given and flag not in allowed:
-                raise CLIError(f"--{flag} does not apply to --protocol {args.protocol}")
-        options = {}
-        for flag in allowed:
-            v = getattr(args, flag)
-            if v is None:
-                raise CLIError(f"protocol {args.protocol} needs --{flag}")
-            if v == 0:
-                raise CLIError(f"--{flag} 0 is no {args.protocol} test (the stress stays 0)")
-            options[flag] = v
-        specs = [(Path(args.data), args.protocol, options)]
-    exps = [_experiment(path, protocol, options,
-                        f"--data {path}:{protocol}" if args.datasets else f"--protocol {protocol}")
-            for path, protocol, options in specs]
-    if args.absolute_sigma:
-        missing = [f"{path}: {n}" for (path, _, _), e in zip(specs, exps) for n in e.data
-                   if e.sigma is None or n not in e.sigma]
-        if missing:
-            raise CLIError("--absolute-sigma needs a NAME_err column for every observable; "
-                           f"none for {', '.join(missing)}")
-    try:
-        model = _build_model(args.model, values)
-    except ValueError as e:
-        raise CLIError(str(e)) from None
-
-    what = ", ".join(e.protocol for e in exps)
-    say = (lambda *a, **k: print(*a, file=sys.stderr, **k)) if to_stdout else print
-    say(f"jaxvisco fit: {args.model}, {what}: compiling and fitting ...", flush=True)
-    t0 = time.perf_counter()
-    res = jaxvisco.fit(model, exps, names, method=args.method, max_steps=args.max_steps,
-                       absolute_sigma=args.absolute_sigma)
-    wall = time.perf_counter() - t0
-    dof = res.n_data - len(names)
-    say(f"jaxvisco fit: {args.model}, {what}, {res.n_data} data points, {dof} degrees of "
-        f"freedom, {int(res.steps)} steps, {wall:.1f} s: {res.message}")
-    say(f"  chi2_red = {float(res.chi2_red):.4g}, AIC = {float(res.aic):.4g}, "
-        f"BIC = {float(res.bic):.4g}")
-    say(f"  {'parameter':<10} {'value':>14} {'std. error':>12} {'rel.':>8}")
-    out = {}
-    for n in names:
-        v, e = float(res.values[n]), float(res.stderr[n])
-        if not res.determined[n]:
-            say(f"  {n:<10} {v:>14.6g} {'undetermined':>12}")
-            out[n] = {"value": v, "stderr": None, "determined": False}
-            continue
-        rel = e / abs(v) if v != 0 else float("inf")
-        say(f"  {n:<10} {v:>14.6g} {e:>12.3g} {100 * rel:>7.2f}%")
-        out[n] = {"value": v, "stderr": e, "determined": True}
-    for n, v in fixed.items():
-        say(f"  {n:<10} {v:>14.6g} {'(fixed)':>12}")
-    corr = np.asarray(res.correlation)
-    if len(names) > 1:
-        say("  correlation: " + "; ".join(
-            f"{names[i]}-{names[j]} {corr[i, j]:+.3f}" for i in range(len(names))
-            for j in range(i + 1, len(names)) if np.isfinite(corr[i, j])))
-    # the fit's residuals (prediction - data) / scale, split by experiment and observable
-    scaled, k = [], 0
-    r = np.asarray(res.residuals)
-    for e in exps:
-        scaled.append({})
-        for name, y in e.data.items():
-            scaled[-1][name] = r[k:k + y.size]
-            k += y.size
-    residuals = [{"file": str(path), "protocol": protocol,
-                  "residuals": {n: [_json_number(v) for v in x] for n, x in per.items()}}
-                 for (path, protocol, _), per in zip(specs, scaled)]
-    summary = {
-        "model": args.model,
-        "experiments": [{"file": str(path), "protocol": protocol, "options": options,
-                         "n_data": int(sum(y.size for y in e.data.values())),
-                         "errors_given": e.sigma is not None}
-                        for (path, protocol, options), e in zip(specs, exps)],
-        "parameters": out,
-        "fixed": fixed,
-        "correlation": {"names": names,
-                        "matrix": [[_json_number(v) for v in row] for row in corr]},
-        "chi2_red": _json_number(res.chi2_red), "aic": _json_number(res.aic),
-        "bic": _json_number(res.bic),
-        "cost": float(res.cost),
-        "n_data": res.n_data,
-        "converged": bool(res.converged),
-        "message": res.message,
-        "steps": int(res.steps),
-        "wall_time_s": wall,
-        "residuals": residuals,
-    }
-    if len(specs) == 1:  # the single-file form's keys, kept for scripts
-        summary["protocol"], summary["options"] = specs[0][1], specs[0][2]
-    summary["absolute_sigma"] = bool(args.absolute_sigma)
-    if to_stdout:
-        print(json.dumps(summary, indent=2, allow_nan=False))
-    elif args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        _write_json(Path(args.json), summary)
-        say(f"  wrote {args.json}")
-    plot = args.plot or (str(Path(args.json).with_suffix(".png"))
-                         if args.json and not to_stdout else None)
-    if plot:
-        _plot_fit(res.model, exps, scaled, plot)
-        say(f"  wrote {plot}")
-    return 0 if bool(res.converged) and all(res.determined.values()) else 3
-
-
-LOG_PROTOCOLS = ("steady-shear", "steady-extension", "saos")
-LABELS = {"sigma_xy": "shear stress sigma_xy", "n1": "N1", "n2": "N2", "eta": "viscosity eta",
-          "g_storage": "G'", "g_loss": "G''", "eta_e": "extensional viscosity eta_e",
-          "modulus": "relaxation modulus G(t)", "radius": "radius R(t)",
-          "t": "time t", "rate": "rate", "omega": "angular frequency omega"}
-
-
-def _plot_fit(model, exps, residuals, path):
-    """One panel per experiment: data as points and the fit as a line of the same colour,
-    log axes where the data are log-spaced, and underneath the fit's ``residuals`` (one
-    ``{observable: (prediction - data) / scale}`` per experiment; the scale is NAME_err where
-    given, else the data's RMS)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ._fit import Experiment, predict
-
-    fig, axes = plt.subplots(2, len(exps), figsize=(5 * len(exps), 5.5), squeeze=False,
-                             gridspec_kw={"height_ratios": [3, 1]}, sharex="col")
-    for e, res, ax, rax in zip(exps, residuals, axes[0], axes[1]):
-        x = np.asarray(e.x)
-        positive = np.all(x > 0)
-        logx = positive and (e.protocol in LOG_PROTOCOLS
-                             or (x.size > 2 and x.max() / x.min() > 100))
-        fine = np.geomspace(x.min(), x.max(), 200) if logx else np.linspace(x.min(), x.max(),
-                                                                             200)
-        dense = Experiment(e.protocol, fine, {k: np.zeros_like(fine) for k in e.data},
-                           **e.options)
-        pred = predict(model, dense)
-        for name, y in e.data.items():
-            (line,) = ax.plot(fine, np.asarray(pred[name]), label=f"{LABELS[name]} (fit)")
-            ax.plot(x, np.asarray(y), "o", ms=4, color=line.get_color(),
-                    label=f"{LABELS[name]} (data)")
-            rax.plot(x, res[name], "o", ms=3, color=line.get_color())
-        if logx:
-            ax.set_xscale("log")
-        if e.protocol in LOG_PROTOCOLS and all(np.all(np.asarray(y) > 0)
-                                               for y in e.data.values()):
-            ax.set_yscale("log")
-        rax.axhline(0.0, color="0.5", lw=0.8)
-        rax.set_xlabel(LABELS[exp_xname(e)])
-        given = set(e.sigma or ()) & set(e.data)
-        rax.set_ylabel("residual / " + ("error" if given == set(e.data) else
-                                         "(error or rms)" if given else "rms"))
-        ax.set_ylabel(", ".join(LABELS[n] for n in e.data))
-        ax.set_title(f"{e.protocol}" + "".join(f", {k} = {v:g}" for k, v in e.options.items()))
-        ax.legend(fontsize=7)
-    fig.suptitle(f"{type(model).__name__} fit")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def exp_xname(exp):
-    from ._fit import PROTOCOLS
-
-    return PROTOCOLS[exp.protocol][0]
 
 
 def cmd_rheometry(args) -> int:
@@ -587,6 +148,12 @@ def cmd_rheometry(args) -> int:
     _check_out(out, overwrite=args.overwrite)
     rheometry_demo(out)
     return 0
+
+
+def cmd_fit(args) -> int:
+    from ._clifit import cmd_fit as run
+
+    return run(args)
 
 
 ENERGIES = ("neo-hookean", "mooney-rivlin", "gent", "lower-convected")
@@ -915,31 +482,48 @@ def build_parser() -> argparse.ArgumentParser:
 
     f = command("fit", help="fit material parameters to one or several CSV data files")
     f.add_argument("data", nargs="?",
-                   help="CSV: header row; first column t, rate or omega (with --protocol)")
+                   help="CSV: header row; first column t, rate or omega (with --protocol); "
+                        "- reads standard input")
     f.add_argument("--data", dest="datasets", action="append", metavar="PATH:PROTOCOL[:k=v]",
                    help="a data set of a joint fit, with its protocol and conditions, e.g. "
                         "s1.csv:startup-shear:rate=1 (repeat for several); a column "
                         "NAME_err gives per-point standard deviations")
+    f.add_argument("--spec", help="a TOML fit specification: model, fit, fixed, init, modes "
+                                  "and [[data]] tables (file, protocol, conditions, columns)")
     f.add_argument("--protocol",
                    help="steady-shear, startup-shear, saos, startup-extension, "
-                        "steady-extension, step-strain or caber")
-    f.add_argument("--model", required=True, help=", ".join(MODELS))
-    f.add_argument("--fit", required=True, help="comma-separated parameters to fit")
+                        "steady-extension, step-strain, creep, laos or caber")
+    f.add_argument("--model", help=", ".join(MODELS))
+    f.add_argument("--modes", help="N or auto: a discrete spectrum of N upper-convected modes "
+                                   "(maxwell, oldroyd-b); auto chooses N by --criterion")
+    f.add_argument("--criterion", default="bic", choices=("aic", "bic"),
+                   help="information criterion of --modes auto")
+    f.add_argument("--fit", help="comma-separated parameters to fit")
     f.add_argument("--fixed", help="NAME=VALUE,... parameters held fixed")
     f.add_argument("--init", help="NAME=VALUE,... starting values of fitted parameters")
     f.add_argument("--rate", type=real, help="shear or extension rate of a start-up test")
-    f.add_argument("--strain", type=real, help="strain of a step-strain test")
+    f.add_argument("--strain", type=real, help="strain of a step-strain test, amplitude of "
+                                               "LAOS")
+    f.add_argument("--stress", type=real, help="stress of a creep test")
+    f.add_argument("--omega", type=positive, help="angular frequency of LAOS")
     f.add_argument("--gamma", type=positive, default=1.0, help="surface tension (caber)")
     f.add_argument("--R0", type=positive, default=1.0, help="initial radius (caber)")
     f.add_argument("--method", default="levenberg-marquardt",
                    choices=["levenberg-marquardt", "adam", "lbfgs"])
     f.add_argument("--max-steps", type=count(1), default=200)
+    f.add_argument("--weighting", default="rms", choices=("rms", "relative"),
+                   help="scale of data without NAME_err: each observable's RMS, or each "
+                        "point's magnitude (relative errors; the default with --modes)")
     f.add_argument("--absolute-sigma", action="store_true",
                    help="take the NAME_err columns as absolute standard deviations (standard "
                         "errors not rescaled by chi2_red)")
     f.add_argument("--json", help="write the fitted parameters and errors as JSON here "
                                   "('-': to stdout, the report to stderr)")
     f.add_argument("--plot", help="figure of data against fit (default: next to --json)")
+    f.add_argument("--no-compile-cache", action="store_true",
+                   help="do not use JAX's persistent compilation cache")
+    f.add_argument("--cache-dir", help="folder of the compilation cache (default: "
+                                       "~/.cache/jaxvisco)")
     f.set_defaults(func=cmd_fit)
 
     e = command("equilibrium", help="elastic equilibrium of the capillary thread "

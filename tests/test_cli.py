@@ -192,7 +192,7 @@ def test_rheometer_exports_are_read_in_si(tmp_path):
     kPa), decimal commas and trailing tabs, and as a semicolon file with bracketed units:
     equal after conversion to SI (omega = 2 pi f, 1 kPa = 1000 Pa), to the 12 digits
     written."""
-    from jaxvisco._cli import read_csv
+    from jaxvisco._clifit import read_csv
 
     f = np.array([0.1, 1.0, 10.0])
     gp, gpp = np.array([12.5, 480.0, 1900.0]), np.array([150.0, 520.0, 700.0])
@@ -253,3 +253,154 @@ def test_json_to_stdout_and_absolute_sigma(tmp_path, capsys, monkeypatch):
     assert main(["fit", "--data", f"{f2}:saos", "--model", "ucm", "--fit", "G",
                  "--absolute-sigma"]) == 2
     assert "needs a NAME_err column" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- issue 15
+
+
+def test_modes_fit_names_the_spectrum_by_relaxation_time(tmp_path, capsys):
+    """``--model maxwell --modes 2`` on SAOS of a two-mode spectrum: the JSON has G_1, G_2,
+    lam_1 < lam_2 (ordered by lam) within 3 standard errors, and the mode count."""
+    truth = jv.maxwell_modes([1e3, 1e2], [0.01, 0.3])
+    f = _saos_csv(tmp_path / "saos.csv", truth, np.geomspace(0.3, 3e3, 25), 0.01, 7)
+    out = tmp_path / "modes.json"
+    assert main(["fit", "--data", f"{f}:saos", "--model", "maxwell", "--modes", "2",
+                 "--json", str(out), "--plot", str(tmp_path / "m.png")]) == 0, \
+        capsys.readouterr().out
+    s = json.loads(out.read_text())
+    assert s["modes"] == 2 and s["weighting"] == "relative"
+    p = s["parameters"]
+    assert set(p) == {"G_1", "G_2", "lam_1", "lam_2"} and p["lam_1"]["value"] < p["lam_2"]["value"]
+    for name, value in dict(G_1=1e3, lam_1=0.01, G_2=1e2, lam_2=0.3).items():
+        assert abs(p[name]["value"] - value) < 3 * p[name]["stderr"], (name, p[name])
+    assert s["correlation"]["names"] == ["G_1", "lam_1", "G_2", "lam_2"]
+
+
+def _fit_json(tmp_path, argv, name, capsys):
+    out = tmp_path / name
+    code = main(argv + ["--json", str(out), "--plot", str(tmp_path / (name + ".png"))])
+    assert code == 0, capsys.readouterr()
+    return json.loads(out.read_text())
+
+
+def test_spec_file_with_vendor_columns_equals_data_options(tmp_path, capsys):
+    """A TOML spec carrying the model, the fit and two [[data]] tables, one of them a vendor
+    export with its own column names and units in the header ("Angular frequency
+    [rad/s]", "Storage modulus (kPa)") renamed by the built-in aliases and a ``columns``
+    table: the same fit as the repeated --data form, to the optimiser's tolerance."""
+    truth = jv.OldroydB(2.0, 0.5)
+    a = _saos_csv(tmp_path / "a.csv", truth, np.geomspace(0.01, 1.0, 8), 0.01, 1)
+    b = _saos_csv(tmp_path / "b.csv", truth, np.geomspace(1.0, 100.0, 8), 0.01, 2)
+    x = np.loadtxt(b, delimiter=",", skiprows=1)
+    vendor = tmp_path / "vendor.txt"
+    vendor.write_text("Angular frequency [rad/s]\tStorage modulus (kPa)\tLoss mod. (kPa)\n"
+                      + "\n".join(f"{w:.17g}\t{g / 1e3:.17g}\t{h / 1e3:.17g}" for w, g, h in x)
+                      + "\n")
+    spec = tmp_path / "fit.toml"
+    spec.write_text('model = "ucm"\nfit = ["G", "lam"]\n\n[[data]]\nfile = "a.csv"\n'
+                    'protocol = "saos"\n\n[[data]]\nfile = "vendor.txt"\nprotocol = "saos"\n'
+                    'temperature = 25\ncolumns = { "Loss mod." = "g_loss" }\n')
+    by_spec = _fit_json(tmp_path, ["fit", "--spec", str(spec)], "spec.json", capsys)
+    by_flags = _fit_json(tmp_path, ["fit", "--data", f"{a}:saos", "--data", f"{b}:saos",
+                                    "--model", "ucm", "--fit", "G,lam"], "flags.json", capsys)
+    for n in ("G", "lam"):
+        np.testing.assert_allclose(by_spec["parameters"][n]["value"],
+                                   by_flags["parameters"][n]["value"], rtol=1e-8)
+    assert by_spec["experiments"][1]["options"] == {"temperature": 25.0}
+
+
+@pytest.mark.parametrize("text, match", [
+    ('model = "ucm"\nfit = "G"\n', "fit has the wrong type"),
+    ('modle = "ucm"\n', "unknown key 'modle'"),
+    ('model = "ucm"\nfit = ["G"]\n[[data]]\nprotocol = "saos"\n', 'needs file'),
+    ('model = "ucm"\nfit = ["G"]\n[[data]]\nfile = "a.csv"\nprotocol = "saos"\nrate = "x"\n',
+     "rate must be a number"),
+    ('model = "ucm"\nfit = ["G"]\n', "no [[data]] tables"),
+    ("model = \n", "not valid TOML"),
+])
+def test_bad_spec_is_one_line(tmp_path, capsys, text, match):
+    spec = tmp_path / "s.toml"
+    spec.write_text(text)
+    assert main(["fit", "--spec", str(spec)]) == 2
+    err = capsys.readouterr().err
+    assert match in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_data_from_standard_input(tmp_path, capsys, monkeypatch):
+    import io
+
+    truth = jv.OldroydB(2.0, 0.5)
+    f = _saos_csv(tmp_path / "s.csv", truth, np.geomspace(0.1, 10.0, 8))
+    monkeypatch.setattr("sys.stdin", io.TextIOWrapper(io.BytesIO(f.read_bytes())))
+    s = _fit_json(tmp_path, ["fit", "-", "--protocol", "saos", "--model", "ucm",
+                             "--fit", "G,lam"], "stdin.json", capsys)
+    assert s["parameters"]["G"]["value"] == pytest.approx(2.0, rel=1e-8)
+
+
+@pytest.mark.slow
+def test_creep_and_laos_data_sets_fit_oldroyd_b(tmp_path, capsys):
+    """A creep compliance and a LAOS stress waveform, generated from Oldroyd-B, fitted
+    jointly through --data specs with their conditions: the generating G, lam."""
+    truth = jv.OldroydB(2.0, 1.5, eta_s=0.1)
+    ts = np.linspace(0.0, 6.0, 25)
+    c = rh.creep(truth, 0.7, ts)
+    _write_csv(tmp_path / "creep.csv", ["t", "compliance"],
+               np.column_stack([ts, np.asarray(c.compliance)]))
+    lt = np.linspace(0.05, 6.0, 40)
+    la = rh.laos(truth, 2.0, 3.0, lt)
+    _write_csv(tmp_path / "laos.csv", ["t", "sigma_xy", "n1"],
+               np.column_stack([lt, np.asarray(la.sigma_xy), np.asarray(la.n1)]))
+    s = _fit_json(tmp_path, ["fit", "--data", f"{tmp_path / 'creep.csv'}:creep:stress=0.7",
+                             "--data", f"{tmp_path / 'laos.csv'}:laos:strain=2,omega=3",
+                             "--model", "oldroyd-b", "--fit", "G,lam", "--fixed", "eta_s=0.1"],
+                  "cl.json", capsys)
+    # noise-free data: the optimum is the truth to the solves' ~1e-8
+    assert s["parameters"]["G"]["value"] == pytest.approx(2.0, rel=1e-6)
+    assert s["parameters"]["lam"]["value"] == pytest.approx(1.5, rel=1e-6)
+
+
+def test_flow_curve_models_from_the_cli(tmp_path, capsys):
+    """Herschel-Bulkley from a flow curve with 2% noise, started from the values the CLI reads
+    off the data: within 3 standard errors; a flow curve refuses non-steady data."""
+    truth = jv.HerschelBulkley(3.0, 1.2, 0.6)
+    rates = np.geomspace(1e-3, 1e2, 30)
+    y = np.asarray(rh.steady_shear(truth, rates).sigma_xy)
+    y = y * (1 + 0.02 * np.random.default_rng(2).standard_normal(y.size))
+    f = tmp_path / "fc.csv"
+    _write_csv(f, ["rate", "sigma_xy", "sigma_xy_err"], np.column_stack([rates, y, 0.02 * y]))
+    s = _fit_json(tmp_path, ["fit", "--data", f"{f}:steady-shear", "--model",
+                             "herschel-bulkley", "--fit", "tau_y,K,n", "--absolute-sigma"],
+                  "hb.json", capsys)
+    for n, v in dict(tau_y=3.0, K=1.2, n=0.6).items():
+        assert abs(s["parameters"][n]["value"] - v) < 3 * s["parameters"][n]["stderr"]
+    g = _saos_csv(tmp_path / "s.csv", jv.OldroydB(1.0, 1.0), np.geomspace(0.1, 10, 5))
+    assert main(["fit", "--data", f"{g}:saos", "--model", "power-law", "--fit", "K,n"]) == 2
+    assert "steady-shear data only" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_second_cli_fit_in_a_new_process_reuses_the_cache(tmp_path):
+    """The same fit twice, each in a new process, with one --cache-dir: the second finds
+    the traced programs and the compiled code, and its fit phase (wall_time_s: tracing,
+    compiling and solving) is at least 5x faster. Results equal to the last digit."""
+    import subprocess
+    import sys
+
+    truth = jv.Giesekus(2.0, 1.5, 0.3, eta_s=0.1)
+    ts = np.linspace(0.1, 8, 30)
+    r = rh.startup_shear(truth, 1.0, ts)
+    _write_csv(tmp_path / "s.csv", ["t", "sigma_xy", "n1"],
+               np.column_stack([ts, np.asarray(r.sigma_xy), np.asarray(r.n1)]))
+    w = _saos_csv(tmp_path / "w.csv", truth, np.geomspace(0.1, 100, 12))
+    runs = []
+    for k in range(2):
+        out = tmp_path / f"o{k}.json"
+        subprocess.run([sys.executable, "-m", "jaxvisco._cli", "fit", "--data",
+                        f"{tmp_path / 's.csv'}:startup-shear:rate=1", "--data", f"{w}:saos",
+                        "--model", "giesekus", "--fit", "G,lam,alpha", "--fixed", "eta_s=0.1",
+                        "--cache-dir", str(tmp_path / "cache"), "--json", str(out)],
+                       check=True, capture_output=True, timeout=600)
+        runs.append(json.loads(out.read_text()))
+    assert runs[0]["parameters"] == runs[1]["parameters"]
+    assert runs[1]["wall_time_s"] * 5 < runs[0]["wall_time_s"], [r["wall_time_s"] for r in runs]
+    assert list((tmp_path / "cache" / "exports").glob("*.jaxexport"))

@@ -386,7 +386,7 @@ def test_spreadsheet_quirks_are_read(tmp_path, capsys):
     bom.write_text(plain.read_text(), encoding="utf-8-sig")
     trailing = tmp_path / "trailing.csv"
     trailing.write_text("\n".join(ln + "," for ln in plain.read_text().splitlines()))
-    from jaxvisco._cli import read_csv
+    from jaxvisco._clifit import read_csv
 
     x0, d0 = read_csv(plain, "startup-shear")
     for p in (bom, trailing):
