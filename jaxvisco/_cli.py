@@ -499,6 +499,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--criterion", default="bic", choices=("aic", "bic"),
                    help="information criterion of --modes auto")
     f.add_argument("--fit", help="comma-separated parameters to fit")
+    f.add_argument("--per-experiment", metavar="NAMES",
+                   help="fitted parameters that each data set has its own of (lam: lam@1, "
+                        "lam@2, ... numbered as the --data options); NAME@k in --fit names "
+                        "one directly")
     f.add_argument("--fixed", help="NAME=VALUE,... parameters held fixed")
     f.add_argument("--init", help="NAME=VALUE,... starting values of fitted parameters")
     f.add_argument("--rate", type=real, help="shear or extension rate of a start-up test")

@@ -259,7 +259,8 @@ def _json_number(v):
     return v if math.isfinite(v) else None
 
 
-SPEC_KEYS = {"model": str, "fit": list, "fixed": dict, "init": dict, "modes": (int, str),
+SPEC_KEYS = {"model": str, "fit": list, "per_experiment": list, "fixed": dict, "init": dict,
+             "modes": (int, str),
              "weighting": str, "method": str, "max_steps": int, "absolute_sigma": bool,
              "data": list}
 SPEC_DATA_KEYS = ("file", "protocol", "columns", *sorted({k for v in PROTOCOL_OPTIONS.values()
@@ -328,6 +329,8 @@ def _merge_spec(args, given):
             setattr(args, key, spec[key] if key != "modes" else str(spec[key]))
     if "fit" in spec and "fit" not in given:
         args.fit = ",".join(str(n) for n in spec["fit"])
+    if "per_experiment" in spec and "per_experiment" not in given:
+        args.per_experiment = ",".join(str(n) for n in spec["per_experiment"])
     for table in ("fixed", "init"):
         if table in spec and table not in given:
             setattr(args, table, ",".join(f"{k}={v}" for k, v in spec[table].items()))
@@ -391,20 +394,33 @@ def cmd_fit(args) -> int:
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
         raise CLIError(f"--fit names {', '.join(twice)} twice")
+    per = [n.strip() for n in (args.per_experiment or "").split(",") if n.strip()]
+    for n in per:
+        if n not in names:
+            raise CLIError(f"--per-experiment {n}: name it in --fit as well")
     for n in names:
-        if n not in fields:
-            raise CLIError(f"model {args.model} has no parameter {n!r} ({', '.join(fields)})")
+        base, at, k = n.partition("@")
+        if base not in fields:
+            raise CLIError(f"model {args.model} has no parameter {base!r} "
+                           f"({', '.join(fields)})")
+        if at and not (k.isdigit() and int(k) >= 1):
+            raise CLIError(f"--fit {n}: expected NAME@k with k = 1, 2, ... (the data set)")
+    bases = {n.partition("@")[0] for n in names}
+    if {n for n in names if "@" not in n} & {n.partition("@")[0] for n in names if "@" in n}:
+        raise CLIError("a parameter is fitted either shared (NAME) or per data set (NAME@k)")
     fixed = _assignments(args.fixed, "--fixed")
     init = _assignments(args.init, "--init")
     for n in list(fixed) + list(init):
         if n not in fields:
             raise CLIError(f"model {args.model} has no parameter {n!r} ({', '.join(fields)})")
-    if set(fixed) & set(names):
+    if set(fixed) & bases:
         raise CLIError("a parameter cannot be both fitted and fixed")
     if args.model in NO_SOLVENT:
         if "eta_s" in names or "eta_s" in fixed:
             raise CLIError(f"{args.model} has no solvent: fit oldroyd-b/oldroyd-a instead")
     if modes is not None:
+        if per or any("@" in n for n in names):
+            raise CLIError("--modes fits one spectrum for all data sets (no NAME@k)")
         extra = set(names) - {"G", "lam", "eta_s"}
         if extra or set(fixed) - {"eta_s"} or init:
             raise CLIError("with --modes the moduli and times of all modes are fitted (and "
@@ -463,10 +479,16 @@ def cmd_fit(args) -> int:
             raise CLIError("--absolute-sigma needs a NAME_err column for every observable; "
                            f"none for {', '.join(missing)}")
 
+    names = [m for n in names for m in ([f"{n}@{k}" for k in range(1, len(exps) + 1)]
+                                        if n in per else [n])] if per else names
+    for n in names:
+        base, at, k = n.partition("@")
+        if at and int(k) > len(exps):
+            raise CLIError(f"--fit {n}: there are {len(exps)} data sets")
     values = {f: DEFAULTS.get(f, 1.0) for f in fields}
     if args.model in FLOW_CURVES:
-        _flow_curve_start(args.model, exps, [n for n in names if n not in init], values)
-    for n in names:
+        _flow_curve_start(args.model, exps, [n for n in bases if n not in init], values)
+    for n in bases:
         if n in init:
             values[n] = init[n]
         elif args.model not in FLOW_CURVES:
@@ -566,7 +588,7 @@ def cmd_fit(args) -> int:
                          if args.json and not to_stdout else None)
     if plot:
         with cacheable(cache) if cache else contextlib.nullcontext():
-            _plot_fit(res.model, exps, scaled, plot)
+            _plot_fit(res.models, exps, scaled, plot)
         say(f"  wrote {plot}")
     return 0 if bool(res.converged) and all(res.determined.values()) else 3
 
@@ -628,19 +650,19 @@ LABELS = {"sigma_xy": "shear stress sigma_xy [Pa]", "n1": "N1 [Pa]", "n2": "N2 [
           "omega": "angular frequency omega [rad/s]"}
 
 
-def _predict_all(model, exps):
+def _predict_all(models, exps):
     import equinox as eqx
 
     from ._fit import predict
 
-    return eqx.filter_jit(lambda m, es: [predict(m, e) for e in es])(model, exps)
+    return eqx.filter_jit(lambda ms, es: [predict(m, e) for m, e in zip(ms, es)])(models, exps)
 
 
-def _plot_fit(model, exps, residuals, path):
-    """One panel per experiment: data as points and the fit as a line of the same colour,
-    log axes where the data are log-spaced, and underneath the fit's ``residuals`` (one
-    ``{observable: (prediction - data) / scale}`` per experiment; the scale is NAME_err where
-    given, else the data's RMS)."""
+def _plot_fit(models, exps, residuals, path):
+    """One panel per experiment (``models[i]``: the fitted material of experiment ``i``):
+    data as points and the fit as a line of the same colour, log axes where the data are
+    log-spaced, and underneath the fit's ``residuals`` (one ``{observable: (prediction -
+    data) / scale}`` per experiment; the scale is NAME_err where given, else the data's RMS)"""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -659,7 +681,7 @@ def _plot_fit(model, exps, residuals, path):
         dense.append(Experiment(e.protocol, fine, {k: np.ones_like(fine) for k in e.data},
                                 **e.options))
         logs.append(logx)
-    preds = _compile_cache.call(_predict_all, model, dense)
+    preds = _compile_cache.call(_predict_all, list(models), dense)
     fig, axes = plt.subplots(2, len(exps), figsize=(5 * len(exps), 5.5), squeeze=False,
                              gridspec_kw={"height_ratios": [3, 1]}, sharex="col")
     for e, d, pred, logx, res, ax, rax in zip(exps, dense, preds, logs, residuals, axes[0],
@@ -683,7 +705,7 @@ def _plot_fit(model, exps, residuals, path):
         ax.set_ylabel(", ".join(LABELS[n] for n in e.data))
         ax.set_title(f"{e.protocol}" + "".join(f", {k} = {v:g}" for k, v in e.options.items()))
         ax.legend(fontsize=7)
-    fig.suptitle(f"{type(model).__name__} fit")
+    fig.suptitle(f"{type(models[0]).__name__} fit")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

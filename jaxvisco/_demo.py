@@ -40,7 +40,10 @@ def rheometry_demo(out: Path) -> dict:
     ts_caber = np.linspace(0.0, 25.0, 126)
     results = {}
     t0 = time.perf_counter()
-    for name, m in demo_models().items():
+    models = demo_models()
+    for k, (name, m) in enumerate(models.items(), 1):
+        print(f"  [{k}/{len(models)}] {name}: compiling and solving steady shear, SAOS, "
+              f"extension and CaBER ... ({time.perf_counter() - t0:.0f} s so far)", flush=True)
         ss = rh.steady_shear(m, rates)
         sa = rh.saos(m, omegas)
         ext = rh.startup_extension(m, 1.0, ts_ext)

@@ -210,9 +210,10 @@ def _default_bounds(model, name):
 
 
 def _transform(name, bounds, model=None):
-    default = (_default_bounds(model, name) if model is not None
-               else _DEFAULT_BOUNDS.get(name.split(".")[-1], (None, None)))
-    lo, hi = bounds.get(name, default)
+    base = _split(name)[0]
+    default = (_default_bounds(model, base) if model is not None
+               else _DEFAULT_BOUNDS.get(base.split(".")[-1], (None, None)))
+    lo, hi = bounds.get(name, bounds.get(base, default))
     if lo is None and hi is None:
         return _Transform("identity", 0.0, 0.0)
     if hi is None:
@@ -230,7 +231,8 @@ def _transform(name, bounds, model=None):
 class FitResult(eqx.Module, strict=True):
     """The outcome of :func:`fit`.
 
-    ``model`` carries the fitted values; ``values`` and ``stderr`` map each fitted name to
+    ``model`` carries the fitted shared values and ``models`` the material of each
+    experiment (with its own ``NAME@k`` values); ``values`` and ``stderr`` map each fitted name to
     its estimate and standard error; ``covariance`` is in the order of ``names``; ``cost`` is
     ``sum r^2 / 2`` at the optimum; ``converged`` says whether the optimiser met its tolerance
     and every data point has a prediction; ``message`` says why not. ``determined[name]`` is
@@ -243,6 +245,7 @@ class FitResult(eqx.Module, strict=True):
     """
 
     model: AbstractMaterial
+    models: tuple
     names: tuple = eqx.field(static=True)
     values: dict
     stderr: dict
@@ -259,6 +262,26 @@ class FitResult(eqx.Module, strict=True):
     converged: Array
     method: str = eqx.field(static=True)
     message: str = eqx.field(static=True)
+
+
+def _split(name):
+    """``"lam@2"`` -> ``("lam", 1)``: the parameter of the second experiment only (1-based,
+    as the experiments are numbered in reports); ``"lam"`` -> ``("lam", None)``, shared."""
+    base, at, k = name.partition("@")
+    return (base, int(k) - 1) if at else (base, None)
+
+
+def experiment_models(model, names, theta, n_experiments):
+    """The material of each experiment: the shared parameters ``names`` (values ``theta``)
+    replaced in all, a ``NAME@k`` one in experiment ``k`` only."""
+    shared = {n: v for n, v in zip(names, theta) if _split(n)[1] is None}
+    base = replace_parameters(model, shared) if shared else model
+    own = [{} for _ in range(n_experiments)]
+    for n, v in zip(names, theta):
+        b, k = _split(n)
+        if k is not None:
+            own[k][b] = v
+    return [replace_parameters(base, o) if o else base for o in own]
 
 
 def _residual_fn(model, names, transforms, experiments, adjoint, solver=None,
@@ -279,9 +302,9 @@ def _residual_fn(model, names, transforms, experiments, adjoint, solver=None,
                 scales.append(rms)
 
     def from_theta(theta):
-        m = replace_parameters(model, dict(zip(names, theta)))
         out = []
-        for exp in experiments:
+        for m, exp in zip(experiment_models(model, names, theta, len(experiments)),
+                          experiments):
             pred = predict(m, exp, adjoint=adjoint, solver=solver)
             # A trial point without a prediction (no steady state, breakup) costs as if the
             # prediction were 0, with zero gradient, so the optimiser backs away from it.
@@ -339,9 +362,9 @@ def _residual_and_jacobian(model, experiments, theta, names, solver, weighting):
                                 weighting)
     r = res_theta(list(theta))
     J = jax.jacfwd(lambda th: res_theta(list(th)))(theta)
-    fitted = replace_parameters(model, dict(zip(names, theta)))
-    missing = sum(jnp.sum(~jnp.isfinite(v)) for e in experiments
-                  for v in predict(fitted, e, solver=solver).values())
+    models = experiment_models(model, names, theta, len(experiments))
+    missing = sum(jnp.sum(~jnp.isfinite(v)) for m, e in zip(models, experiments)
+                  for v in predict(m, e, solver=solver).values())
     return r, J, missing
 
 
@@ -362,6 +385,11 @@ def fit(
     weighting: str = "rms",
 ) -> FitResult:
     """Fit the parameters ``params`` of ``model`` to ``experiments``.
+
+    A name is shared by all experiments (``"lam"``) or belongs to one (``"lam@2"``: the
+    relaxation time of the second experiment, numbered from 1, e.g. a temperature series
+    with one modulus and a time per temperature); a parameter is either shared or per
+    experiment.
 
     ``method`` is ``"levenberg-marquardt"`` (optimistix, forward-mode Jacobians through the
     diffrax solves; the default and the fastest for a handful of parameters), ``"adam"`` or
@@ -397,7 +425,14 @@ def fit(
     if len(set(names)) != len(names):
         raise ValueError("a parameter is named twice")
     bounds = {} if bounds is None else dict(bounds)
-    theta0 = [get_parameter(model, n) for n in names]
+    for n in names:
+        b, k = _split(n)
+        if k is not None and not 0 <= k < len(experiments):
+            raise ValueError(f"{n}: there is no experiment {k + 1} (experiments are numbered "
+                             f"1 to {len(experiments)})")
+        if k is not None and b in names:
+            raise ValueError(f"{b} is fitted both shared and per experiment ({n})")
+    theta0 = [get_parameter(model, _split(n)[0]) for n in names]
     transforms = [_transform(n, bounds, model) for n in names]
     u0 = []
     for n, t, v in zip(names, transforms, theta0):
@@ -433,7 +468,9 @@ def fit(
     theta = jnp.stack([t.forward(ui) for t, ui in zip(transforms, u_opt)])
     r, J, missing = _compile_cache.call(_residual_and_jacobian, model, experiments, theta,
                                         names, solver, weighting)
-    fitted = replace_parameters(model, dict(zip(names, theta)))
+    models = experiment_models(model, names, theta, len(experiments))
+    shared = {n: v for n, v in zip(names, theta) if _split(n)[1] is None}
+    fitted = replace_parameters(model, shared) if shared else model
     missing = int(missing)
     message = "converged" if bool(converged) else "did not converge within max_steps"
     if missing:
@@ -460,6 +497,7 @@ def fit(
                     "infinite)")
     return FitResult(
         model=fitted,
+        models=tuple(models),
         names=names,
         values={n: theta[i] for i, n in enumerate(names)},
         stderr={n: stderr[i] for i, n in enumerate(names)},

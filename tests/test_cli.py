@@ -404,3 +404,27 @@ def test_second_cli_fit_in_a_new_process_reuses_the_cache(tmp_path):
     assert runs[0]["parameters"] == runs[1]["parameters"]
     assert runs[1]["wall_time_s"] * 5 < runs[0]["wall_time_s"], [r["wall_time_s"] for r in runs]
     assert list((tmp_path / "cache" / "exports").glob("*.jaxexport"))
+
+
+def test_per_experiment_parameters(tmp_path, capsys):
+    """A 'temperature series': two SAOS sweeps of one modulus and two relaxation times.
+    --per-experiment lam fits G shared and lam@1, lam@2, each within 3 standard errors; the
+    same through lam@k names in --fit."""
+    files = []
+    for k, lam in enumerate((0.5, 2.0), 1):
+        files.append(_saos_csv(tmp_path / f"T{k}.csv", jv.OldroydB(3.0, lam),
+                               np.geomspace(0.01, 100.0, 12), 0.01, k))
+    data = [a for k, f in enumerate(files, 1) for a in ("--data", f"{f}:saos:temperature={k}")]
+    s = _fit_json(tmp_path, ["fit", *data, "--model", "ucm", "--fit", "G,lam",
+                             "--per-experiment", "lam"], "per.json", capsys)
+    p = s["parameters"]
+    assert set(p) == {"G", "lam@1", "lam@2"}
+    for name, value in dict(G=3.0, **{"lam@1": 0.5, "lam@2": 2.0}).items():
+        assert abs(p[name]["value"] - value) < 3 * p[name]["stderr"], (name, p[name])
+    t = _fit_json(tmp_path, ["fit", *data, "--model", "ucm", "--fit", "G,lam@1,lam@2"],
+                  "at.json", capsys)
+    assert t["parameters"] == p
+    assert main(["fit", *data, "--model", "ucm", "--fit", "G,lam@3"]) == 2
+    assert "there are 2 data sets" in capsys.readouterr().err
+    assert main(["fit", *data, "--model", "ucm", "--fit", "lam,lam@1"]) == 2
+    assert "either shared" in capsys.readouterr().err

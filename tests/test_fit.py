@@ -137,3 +137,25 @@ def test_caber_fit_recovers_oldroyd_b():
     assert bool(res.converged), res.message
     for name, truth in (("G", 0.3), ("lam", 2.0)):
         assert abs(float(res.values[name]) - truth) < 3 * float(res.stderr[name])
+
+
+def test_per_experiment_parameters_of_a_temperature_series():
+    """One modulus, one relaxation time per sweep ("lam@1", "lam@2"): recovered within 3
+    standard errors; ``models`` holds each experiment's material."""
+    w = np.geomspace(0.01, 100, 15)
+    rng = np.random.default_rng(0)
+    exps = []
+    for lam in (0.5, 2.0):
+        s = rh.saos(jv.OldroydB(3.0, lam), w)
+        gp, gl = (np.asarray(v) * (1 + 0.01 * rng.standard_normal(w.size))
+                  for v in (s.g_storage, s.g_loss))
+        exps.append(jv.Experiment("saos", w, {"g_storage": gp, "g_loss": gl},
+                                  sigma={"g_storage": 0.01 * gp, "g_loss": 0.01 * gl}))
+    res = jv.fit(jv.OldroydB(1.0, 1.0), exps, ["G", "lam@1", "lam@2"], absolute_sigma=True)
+    for name, truth in (("G", 3.0), ("lam@1", 0.5), ("lam@2", 2.0)):
+        assert abs(float(res.values[name]) - truth) < 3 * float(res.stderr[name])
+    assert float(res.models[1].lam) == float(res.values["lam@2"])
+    with pytest.raises(ValueError, match="no experiment 3"):
+        jv.fit(jv.OldroydB(1.0, 1.0), exps, ["lam@3"])
+    with pytest.raises(ValueError, match="both shared and per experiment"):
+        jv.fit(jv.OldroydB(1.0, 1.0), exps, ["lam", "lam@1"])
