@@ -8,10 +8,10 @@ on unknown columns ``j-2..j+2`` only (wrapping around when periodic), and on ``g
 depend on everything.
 
 The Jacobian is held as ``bands[j, d] = dR_j / du_{j+d-2}`` (shape (n, 5, b, b)) plus the
-border ``dR/dg``, ``dRg/du``, ``dRg/dg``. It is assembled with ``jax.jvp`` by colouring: columns
-with equal colour are at least 5 apart, so one JVP per colour and block component gives all
-their blocks without overlap (5 b JVPs, never a dense Jacobian). The border comes from
-``m`` JVPs and ``m`` VJPs.
+border ``dR/dg``, ``dRg/du``, ``dRg/dg``. It is assembled by colouring: columns with equal
+colour are at least 5 apart, so one JVP per colour and block component gives all their blocks
+without overlap (5 b products with the linearised residual, never a dense Jacobian). The
+border comes from ``m`` JVPs and ``m`` VJPs.
 
 The factorisation is a block LU without pivoting across blocks (partial pivoting inside each
 diagonal block), as a ``lax.scan`` over columns; global unknowns and, when periodic, the last two
@@ -69,17 +69,19 @@ def assemble(fn, u: Array, g: Array, args=None, *, periodic: bool = False) -> Ba
     colours = jax.lax.optimization_barrier(jnp.asarray(colours_np))
     f = lambda u, g: fn(u, g, args)
 
-    def jvp_colour(c):
-        mask = (colours == c).astype(u.dtype)
+    # Linearise once, then push the ncol * b seeds through the linear map one at a time
+    # (lax.map). Measured against a vmap of b full JVPs per colour: 1.67x faster at 11 x 301
+    # and 1.7x at 22 x 200, equal to round-off (the b-wide batched tangents streamed through
+    # memory; one seed's tangent stays in cache). Larger map batches (2, 4, 16) were no
+    # faster on CPU.
+    _, lin = jax.linearize(lambda u: f(u, g)[0], u)
 
-        def one(k):
-            tu = mask[:, None] * jax.nn.one_hot(k, b, dtype=u.dtype)[None, :]
-            _, (dR, dRg) = jax.jvp(f, (u, g), (tu, jnp.zeros_like(g)))
-            return dR
+    def seed(i):
+        c, k = i // b, i % b
+        tu = (colours == c).astype(u.dtype)[:, None] * jax.nn.one_hot(k, b, dtype=u.dtype)[None, :]
+        return lin(tu)
 
-        return jax.vmap(one)(jnp.arange(b))  # (b_k, n, b_r)
-
-    Y = jax.lax.map(jvp_colour, jnp.arange(ncol))  # (ncol, b_k, n, b_r)
+    Y = jax.lax.map(seed, jnp.arange(ncol * b)).reshape(ncol, b, n, b)  # (ncol, b_k, n, b_r)
     j = jnp.arange(n)[:, None]
     d = jnp.arange(WIDTH)[None, :]
     col = j + d - HALF

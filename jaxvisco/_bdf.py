@@ -86,12 +86,17 @@ class Run(eqx.Module, strict=True):
     wall_time: float
 
 
-@eqx.filter_jit
-def _jitted_step(residual, u, up, g, t, dt, dtp, first, args, periodic, newton_kw, fac, fresh):
+@eqx.filter_jit(donate="all-except-first")
+def _jitted_step(keep, fac, fresh):
     """One compiled step per (residual, options), kept by JAX's compile cache: the residual,
-    ``periodic`` and ``newton_kw`` (a sorted tuple of items) are static, so a second run of
-    an equal residual (see :class:`jaxvisco._eulerian.Residual`) with other ``args``
-    (parameter values) reuses the compiled code."""
+    ``periodic`` and ``newton_kw`` (a sorted tuple of items) in ``keep`` are static, so a
+    second run of an equal residual (see :class:`jaxvisco._eulerian.Residual`) with other
+    ``args`` (parameter values) reuses the compiled code.
+
+    The held factors ``fac`` are donated: the step writes the factors it returns into their
+    buffers instead of copying them (0.09 GiB at 22 x 200, 0.94 GiB at 22 x 1000); measured
+    5-7% per step at 11 x 301 and 22 x 200. The caller must hold the returned factors."""
+    residual, u, up, g, t, dt, dtp, first, args, periodic, newton_kw = keep
     return _step(residual, u, up, g, t, dt, dtp, first, args, periodic, dict(newton_kw), fac,
                  fresh)
 
@@ -126,7 +131,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     options = tuple(sorted(newton_kw.items()))
 
     def step(u, up, g, t, dt, dtp, first, args, fac, fresh):
-        return _jitted_step(residual, u, up, g, t, dt, dtp, first, args, periodic, options,
+        return _jitted_step((residual, u, up, g, t, dt, dtp, first, args, periodic, options),
                             fac, fresh)
 
     ts, us, gs, its, dts = [t0], [np.asarray(u0)], [np.asarray(g0)], [0], [0.0]
@@ -152,6 +157,9 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         # ``first`` traced too: one compiled step serves the BDF1 start and the BDF2 steps
         sol, _ = step(u, u_prev, g, f64(t), f64(dt), f64(dt_prev), jnp.asarray(first), args,
                       fac, jnp.asarray(fresh))
+        # ``fac`` was donated: hold the returned factors (on a rejected or retried step they
+        # are refreshed before use, since ``fac_coef`` is cleared)
+        fac = sol.factors
         ok = int(sol.result) == SUCCESS and bool(jnp.all(jnp.isfinite(sol.u)))
         if not ok and not fresh:
             fac_coef = None  # retry the same step with a fresh Jacobian before shrinking
