@@ -284,6 +284,11 @@ def read_spec(path: Path) -> dict:
             raise CLIError(f"--spec {path}: unknown key {k!r} (known: {', '.join(SPEC_KEYS)})")
         if not isinstance(v, SPEC_KEYS[k]) or (SPEC_KEYS[k] is int and isinstance(v, bool)):
             raise CLIError(f"--spec {path}: {k} has the wrong type ({type(v).__name__})")
+    for key, allowed in (("weighting", ("rms", "relative")),
+                         ("method", ("levenberg-marquardt", "adam", "lbfgs"))):
+        if key in spec and spec[key] not in allowed:
+            raise CLIError(f"--spec {path}: {key} must be one of {', '.join(allowed)}, got "
+                           f"{spec[key]!r}")
     for table in ("fixed", "init"):
         for k, v in spec.get(table, {}).items():
             if isinstance(v, bool) or not isinstance(v, int | float):
@@ -506,9 +511,13 @@ def cmd_fit(args) -> int:
     say = (lambda *a, **k: print(*a, file=sys.stderr, **k)) if to_stdout else print
     note = f" (compilation cache {cache})" if cache else ""
     t0 = time.perf_counter()
-    with cacheable(cache) if cache else contextlib.nullcontext():
-        res, shown, spectrum, names = _run_fit(args, model if modes is None else None, exps,
-                                               names, modes, fixed, given, what, note, say)
+    try:
+        with cacheable(cache) if cache else contextlib.nullcontext():
+            res, shown, spectrum, names = _run_fit(args, model if modes is None else None,
+                                                   exps, names, modes, fixed, given, what,
+                                                   note, say)
+    except ValueError as e:  # a start outside the bounds, too few data for the modes, ...
+        raise CLIError(str(e)) from None
     wall = time.perf_counter() - t0
     dof = res.n_data - len(names)
     say(f"jaxvisco fit: {args.model}, {what}, {res.n_data} data points, {dof} degrees of "

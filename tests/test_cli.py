@@ -316,6 +316,7 @@ def test_spec_file_with_vendor_columns_equals_data_options(tmp_path, capsys):
     ('model = "ucm"\nfit = ["G"]\n[[data]]\nfile = "a.csv"\nprotocol = "saos"\nrate = "x"\n',
      "rate must be a number"),
     ('model = "ucm"\nfit = ["G"]\n', "no [[data]] tables"),
+    ('model = "ucm"\nweighting = "log"\n', "weighting must be one of"),
     ("model = \n", "not valid TOML"),
 ])
 def test_bad_spec_is_one_line(tmp_path, capsys, text, match):
