@@ -203,10 +203,25 @@ def test_cli_mixed_rejects_what_it_cannot_model(tmp_path, capsys):
 def test_inertial_collapse_ends_in_a_named_singular_map_with_history_kept():
     """Oh = 0, G = 0.0119 on a coarse grid: the inertial collapse drives the mapping of
     eq. mapping1 singular (the paper: "the numerics break down"); the run stops with status
-    singular-map, names the cause, and keeps every accepted step (finite data)."""
-    run = jv.collapse_mixed(SOLID, eps=0.05, n_xi=101, n_eta=7, dt=0.02, t_end=40.0)
+    singular-map, names the cause, and keeps every accepted step (finite data).
+
+    With the energy test on (the default since the run driver checks that the free energy
+    of this unforced, undamped scene does not rise), the run stops earlier, as failed, at
+    the first step whose energy rises faster than energy_rtol E(0) per unit time: the
+    discretisation going unstable on the way to the fold. The singular-map stop is checked
+    with the energy test off."""
+    run = jv.collapse_mixed(SOLID, eps=0.05, n_xi=101, n_eta=7, dt=0.02, t_end=40.0,
+                            energy_rtol=None)
     assert run.status == "singular-map", run.message
     assert "mesh" in run.message or "map" in run.message
     H = run.history
     assert len(H["t"]) > 500 and np.all(np.isfinite(np.column_stack([H[k] for k in H])))
     assert H["h_min"][-1] < 0.3
+    guarded = jv.collapse_mixed(SOLID, eps=0.05, n_xi=101, n_eta=7, dt=0.02, t_end=40.0)
+    assert guarded.status == "failed" and "free energy rose" in guarded.message
+    assert "mesh" in guarded.message
+    G = guarded.history
+    assert G["t"][-1] < H["t"][-1] and np.all(np.isfinite(G["h_min"]))
+    E = G["kinetic"] + G["elastic"] + G["surface"]
+    # every kept step passed the energy test: no rise beyond 1e-3 E(0) per unit time
+    assert np.all(np.diff(E) <= 1e-3 * E[0] * np.diff(G["t"]) * (1 + 1e-9))
