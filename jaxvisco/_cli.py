@@ -248,7 +248,7 @@ FLAG = {"G": "--G", "lam": "--lam", "a": "--a", "L": "--L", "alpha": "--alpha", 
         "energy_rtol": "--energy-rtol", "max_memory": "--max-memory"}
 # what a resumed run may change: when it stops and how it saves
 RESUME_MAY_CHANGE = ("t_end", "max_steps", "checkpoint_every", "checkpoint_steps",
-                     "checkpoint_dt", "max_memory")
+                     "checkpoint_dt", "max_memory", "cache_dir", "no_compile_cache")
 # library parameter names in messages -> the flag the user typed
 LIBRARY_NAMES = (("eta_s", "--Oh"), ("n_xi", "--nxi"), ("n_eta", "--neta"), ("eps", "--eps"))
 
@@ -336,6 +336,9 @@ def cmd_collapse(args) -> int:
     # until the run's own handlers take over (they stop after a step and save), SIGINT and
     # SIGTERM end the launch cleanly: the lock is released and nothing half-written stays
     old = {sig: signal.signal(sig, _interrupt_now) for sig in (signal.SIGINT, signal.SIGTERM)}
+    from ._compile_cache import enable_for_cli
+
+    enable_for_cli(args)  # before anything compiles: JAX sets the cache up once
     try:
         return _collapse(args)
     finally:
@@ -604,6 +607,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--overwrite", **overwrite)
     c.add_argument("--resume", help="continue the run saved in this folder (with a later "
                                     "--t-end, say)")
+    c.add_argument("--no-compile-cache", action="store_true",
+                   help="do not use JAX's persistent compilation cache")
+    c.add_argument("--cache-dir", help="folder of the compilation cache (default: "
+                                       "~/.cache/jaxvisco)")
     c.set_defaults(func=cmd_collapse)
     return p
 
