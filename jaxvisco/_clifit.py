@@ -485,7 +485,7 @@ def cmd_fit(args) -> int:
                            f"none for {', '.join(missing)}")
 
     names = [m for n in names for m in ([f"{n}@{k}" for k in range(1, len(exps) + 1)]
-                                        if n in per else [n])] if per else names
+                                        if n in per else [n])]
     for n in names:
         base, at, k = n.partition("@")
         if at and int(k) > len(exps):

@@ -9,6 +9,7 @@ first compilation, so they are applied before the command computes anything.
 """
 
 import contextlib
+import functools
 import hashlib
 import importlib.util
 import os
@@ -85,8 +86,10 @@ def cacheable(folder):
 _exports: Path | None = None
 
 
+@functools.cache
 def _source_digest() -> str:
-    """A digest of jaxvisco's own source: an export from other code is never reused."""
+    """A digest of jaxvisco's own source: an export from other code is never reused (read
+    once per process)."""
     h = hashlib.sha256()
     for f in sorted(Path(__file__).parent.glob("*.py")):
         h.update(f.name.encode())

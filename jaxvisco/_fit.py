@@ -209,11 +209,9 @@ def _default_bounds(model, name):
     return declared.get(last, _DEFAULT_BOUNDS.get(last, (None, None)))
 
 
-def _transform(name, bounds, model=None):
+def _transform(name, bounds, model):
     base = _split(name)[0]
-    default = (_default_bounds(model, base) if model is not None
-               else _DEFAULT_BOUNDS.get(base.split(".")[-1], (None, None)))
-    lo, hi = bounds.get(name, bounds.get(base, default))
+    lo, hi = bounds.get(name, bounds.get(base, _default_bounds(model, base)))
     if lo is None and hi is None:
         return _Transform("identity", 0.0, 0.0)
     if hi is None:
@@ -301,8 +299,8 @@ def _residual_fn(model, names, transforms, experiments, adjoint, solver=None,
             else:
                 scales.append(rms)
 
-    def from_theta(theta):
-        out = []
+    def from_theta(theta, count_missing=False):
+        out, missing = [], 0
         for m, exp in zip(experiment_models(model, names, theta, len(experiments)),
                           experiments):
             pred = predict(m, exp, adjoint=adjoint, solver=solver)
@@ -310,7 +308,9 @@ def _residual_fn(model, names, transforms, experiments, adjoint, solver=None,
             # prediction were 0, with zero gradient, so the optimiser backs away from it.
             out.extend(jnp.where(jnp.isfinite(pred[n]), pred[n], 0.0) - exp.data[n]
                        for n in exp.data)
-        return jnp.concatenate(out) / jnp.concatenate(scales)
+            missing += sum(jnp.sum(~jnp.isfinite(pred[n])) for n in exp.data)
+        r = jnp.concatenate(out) / jnp.concatenate(scales)
+        return (r, missing) if count_missing else r
 
     def from_u(u, args=None):
         theta = [t.forward(ui) for t, ui in zip(transforms, u)]
@@ -360,11 +360,12 @@ def _residual_and_jacobian(model, experiments, theta, names, solver, weighting):
     identity = tuple(_Transform("identity", 0.0, 0.0) for _ in names)
     _, res_theta = _residual_fn(model, names, identity, experiments, diffrax.ForwardMode(), solver,
                                 weighting)
-    r = res_theta(list(theta))
-    J = jax.jacfwd(lambda th: res_theta(list(th)))(theta)
-    models = experiment_models(model, names, theta, len(experiments))
-    missing = sum(jnp.sum(~jnp.isfinite(v)) for m, e in zip(models, experiments)
-                  for v in predict(m, e, solver=solver).values())
+    def with_aux(th):
+        r, missing = res_theta(list(th), count_missing=True)
+        return r, (r, missing)
+
+    # one pass of the solves: the residual and the count of missing predictions come with J
+    J, (r, missing) = jax.jacfwd(with_aux, has_aux=True)(theta)
     return r, J, missing
 
 

@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ._validate import as_param, check, trusted
+from ._validate import _concrete, as_param, check, trusted
 
 
 def _built(cls, *fields):
@@ -603,7 +603,7 @@ class MultiMode(eqx.Module, strict=True):
         for k, m in enumerate(modes):
             if not isinstance(m, AbstractMaterial):
                 raise TypeError(f"mode {k + 1} is not a jaxvisco material: {m!r}")
-            v = _concrete_or_none(m.eta_s)
+            v = _concrete(m.eta_s)
             if v is None or v != 0.0:
                 raise ValueError(f"mode {k + 1} has a solvent viscosity: give the solvent "
                                  f"once, as MultiMode(..., eta_s=...)")
@@ -623,10 +623,6 @@ class MultiMode(eqx.Module, strict=True):
 
     def dissipation(self, A):
         return sum(m.dissipation(A[..., k, :, :]) for k, m in enumerate(self.modes))
-
-
-def _concrete_or_none(x):
-    return None if isinstance(x, jax.core.Tracer) else float(np.asarray(x))
 
 
 def maxwell_modes(G, lam, eta_s=0.0) -> MultiMode:
