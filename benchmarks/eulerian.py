@@ -1,12 +1,18 @@
 """Eulerian thread benchmark (method I): cost per step at the paper's grids, and the Fig. 3
 scene to steady state against resolution.
 
-    python benchmarks/eulerian.py [--parts steps minimal scene convergence models extremes]
+    python benchmarks/eulerian.py [--parts steps minimal adaptive fig3 scene convergence models
+                                          extremes]
                                   [--out FILE]
 
 - steps: compile time, wall time per step, Newton iterations per step for the Fig. 3 scene
   (Oldroyd-B, lam = inf, G = 0.0119, Oh = 0.79, eps = 0.05, dt = 0.05) at 11 x 301, 11 x 801
   and 22 x 1000 (a few steps each; peak memory after each);
+- adaptive: the main job's scene (9 x 201) to steady with fixed steps and with adaptive
+  steps, each change of the step control switched on in turn: steps, factorizations, Newton
+  iterations, wall time and the time-step error of h_min(60) against dt -> 0;
+- fig3: the paper's 22 x 1000 Fig. 3 run to t = 100 with adaptive steps (rtol 1e-4), wall
+  time with compilation, against the converged elastic equilibrium;
 - scene: the Fig. 3 scene to steady state (or t_end) at a ladder of resolutions; h_min(t)
   of each against the finest on common times, wall time, so that a user can pick the
   cheapest resolution within a tolerance;
@@ -69,10 +75,85 @@ def per_step(material, n_xi, n_eta, dt, n_steps):
             "status": run2.status, "peak_rss_gib": peak_gib()}
 
 
+# The step control's changes of issue 13, switched on one at a time (each row keeps the
+# ones above it): integrator options of jaxvisco._bdf.integrate
+ADAPTIVE_STAGES = (
+    ("error control only (before)", {"newton_safety": None, "hold": (1.0, 1.0),
+                                      "reuse_change": 0.2}),
+    ("+ Newton tolerance from the error", {"hold": (1.0, 1.0), "reuse_change": 0.2}),
+    ("+ hold band", {"reuse_change": 0.2}),
+    ("+ factors kept across a doubled step (defaults)", {}),
+)
+
+
+def _steady_run(n_xi, n_eta, **kw):
+    """The Fig. 3 scene as the CLI runs it (to steady at 1e-5 or t = 1000), twice in this
+    process: the second run's wall time is the stepping alone (compiled code cached)."""
+    kw = {"t_end": 1000.0, "steady_speed": 1e-5, "dt": 0.05, **kw}
+    walls = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        run = eu.collapse(fig3(), eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, **kw)
+        walls.append(time.perf_counter() - t0)
+    rec = _summary(run, walls[1])
+    rec.update(first_run_s=walls[0], newton_iterations=int(np.sum(run.history[
+        "newton_iterations"][1:])), h_min_60=_h_at(run, [60.0])[0])
+    return rec
+
+
+def adaptive(n_xi=201, n_eta=9, rtols=(1e-4, 1e-5)):
+    """What each change of the step control buys on the main job's scene (to steady), and
+    the time-step error of h_min(60): against the dt -> 0 value from fixed steps 0.05 and
+    0.025 (Richardson, second order; their own difference 1e-5 says how well)."""
+    refs = {}
+    for dt in (0.05, 0.025):
+        run = eu.collapse(fig3(), eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, dt=dt, t_end=60.0)
+        refs[dt] = _h_at(run, [60.0])[0]
+    h0 = refs[0.025] + (refs[0.025] - refs[0.05]) / 3
+    rows = []
+    fixed = _steady_run(n_xi, n_eta, dt=0.1)
+    rows.append({"config": "fixed dt = 0.1 (the main job before)", "rtol": None, **fixed})
+    for name, opts in ADAPTIVE_STAGES:
+        rows.append({"config": name, "rtol": 1e-4,
+                     **_steady_run(n_xi, n_eta, rtol=1e-4, integrator=dict(opts))})
+    for rtol in rtols[1:]:
+        rows.append({"config": "defaults", "rtol": rtol, **_steady_run(n_xi, n_eta, rtol=rtol)})
+    for r in rows:
+        r["h_min_60_error"] = r["h_min_60"] - h0
+        print(f"adaptive {n_eta}x{n_xi} {r['config']:<50} rtol {r['rtol']}: {r['status']} at "
+              f"t = {r['t_final']:.0f}, {r['steps']} steps, {r['factorizations']} factorizations,"
+              f" {r['newton_iterations']} Newton, {r['wall_s']:.1f} s (first run "
+              f"{r['first_run_s']:.1f} s), h_min(60) error {r['h_min_60_error']:+.1e}",
+              flush=True)
+    return {"grid": f"{n_eta}x{n_xi}", "h_min_60_dt_to_0": h0,
+            "h_min_60_fixed": {str(k): v for k, v in refs.items()}, "runs": rows}
+
+
+def fig3_paper(n_xi=1000, n_eta=22, t_end=100.0, rtol=1e-4):
+    """The paper's Fig. 3 run (22 x 1000) to t = 100 with adaptive steps, from a cold start
+    (compilation included), and its plateau against the converged elastic equilibrium."""
+    jax.clear_caches()
+    t0 = time.perf_counter()
+    run = eu.collapse(fig3(), eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, dt=0.05, t_end=t_end,
+                      rtol=rtol)
+    wall = time.perf_counter() - t0
+    rec = {"grid": f"{n_eta}x{n_xi}", "rtol": rtol, **_summary(run, wall),
+           "newton_iterations": int(np.sum(run.history["newton_iterations"][1:])),
+           "h_min_60": _h_at(run, [60.0])[0], "peak_rss_gib": peak_gib()}
+    eq = jv.elastic_equilibrium(FIG3["G"], n_xi=1001, n_eta=11).at(FIG3["G"])
+    rec["h_min_difference_to_equilibrium"] = rec["h_min_final"] - float(np.min(eq.h))
+    print(f"fig3 {rec['grid']} rtol {rtol} to t = {t_end:g}: {rec['status']}, {rec['steps']} "
+          f"steps, {rec['factorizations']} factorizations, {rec['newton_iterations']} Newton, "
+          f"{wall:.0f} s with compilation, h_min {rec['h_min_final']:.6f} "
+          f"({rec['h_min_difference_to_equilibrium']:+.1e} from the equilibrium), peak "
+          f"{rec['peak_rss_gib']:.1f} GiB", flush=True)
+    return rec
+
+
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("--parts", nargs="+", default=["steps", "minimal", "scene", "convergence",
-                                                  "models", "extremes"])
+    p.add_argument("--parts", nargs="+", default=["steps", "minimal", "adaptive", "fig3",
+                                                  "scene", "convergence", "models", "extremes"])
     p.add_argument("--grids", nargs="+", default=["11x301", "11x801", "22x1000"])
     p.add_argument("--ladder", nargs="+",
                    default=["9x101:0.25", "9x101:0.1", "9x201:0.1", "9x201:0.05"],
@@ -148,6 +229,10 @@ def main():
                   f"  |h - h_eq| <= {r['max_h_difference_to_equilibrium']:.2e}  wall "
                   f"{r['wall_s']:.0f} s  {r['status']}", flush=True)
 
+    if "adaptive" in args.parts:
+        out["adaptive"] = adaptive()
+    if "fig3" in args.parts:
+        out["fig3_paper"] = fig3_paper()
     if "convergence" in args.parts:
         out["convergence"] = convergence(which=args.ladders)
     if "models" in args.parts:

@@ -45,9 +45,11 @@ def bdf2_coefficients(dt, dt_prev, first):
 
 
 def _step(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, newton_kw,
-          factors=None, fresh=True):
+          factors=None, fresh=True, guess=None):
     """One BDF2 step. With ``factors`` (of an earlier step's Jacobian) Newton starts from
-    them unless ``fresh``, in which case the Jacobian is factored at the predictor first."""
+    them unless ``fresh``, in which case the Jacobian is factored at the predictor first.
+    ``guess`` is Newton's starting point (default: the linear extrapolation through ``u_prev``
+    and ``u``, constant on the first step)."""
     a0, a1, a2 = bdf2_coefficients(dt, dt_prev, first)
     t1 = t + dt
 
@@ -55,9 +57,9 @@ def _step(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, newton_
         u_dot = (a0 * un + a1 * u + a2 * u_prev) / dt
         return residual(u_dot, un, gn, t1, args)
 
-    # predictor: linear extrapolation (constant on the first step)
-    w = dt / jnp.where(first, dt, dt_prev)
-    guess = jnp.where(first, u, u + w * (u - u_prev))
+    if guess is None:
+        w = dt / jnp.where(first, dt, dt_prev)
+        guess = jnp.where(first, u, u + w * (u - u_prev))
     if factors is None:
         return newton_solve(F, guess, g, args, periodic=periodic, **newton_kw), guess
     fac = jax.lax.cond(fresh, lambda: _factor_at(F, guess, g, args, periodic), lambda: factors)
@@ -96,94 +98,138 @@ def _jitted_step(keep, fac, fresh):
     The held factors ``fac`` are donated: the step writes the factors it returns into their
     buffers instead of copying them (0.09 GiB at 22 x 200, 0.94 GiB at 22 x 1000); measured
     5-7% per step at 11 x 301 and 22 x 200. The caller must hold the returned factors."""
-    residual, u, up, g, t, dt, dtp, first, args, periodic, newton_kw = keep
+    residual, u, up, g, t, dt, dtp, first, args, periodic, newton_kw, guess = keep
     return _step(residual, u, up, g, t, dt, dtp, first, args, periodic, dict(newton_kw), fac,
-                 fresh)
+                 fresh, guess)
 
 
 def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
               dt_min: float | None = None, dt_max: float | None = None,
               periodic: bool = False, events=(), rtol: float | None = None,
               atol: float = 1e-8, shrink: float = 0.5, grow: float = 1.5,
+              hold: tuple[float, float] = (0.95, 2.0), newton_safety: float | None = 0.1,
               newton: dict | None = None, max_steps: int = 100_000,
-              reuse_factors: bool = False, reuse_change: float = 0.2,
+              reuse_factors: bool = False, reuse_change: float | None = None,
               on_step=None, previous=None) -> Run:
     """Integrate from ``t0`` to ``t_end`` (see the module docstring).
 
+    Newton starts each step from the quadratic extrapolation through the last three accepted
+    states (linear until there are three).
+
     Without ``rtol`` the step stays ``dt0`` except after rejections, when it grows back by
-    ``grow`` per accepted step. ``newton`` holds options for :func:`newton_solve`.
+    ``grow`` per accepted step. With ``rtol`` the controller's factor
+    ``f = clip(0.9 err^(-1/3), 0.2, 2)`` is applied only outside the ``hold`` band
+    ``[hold[0], hold[1])``: the step is held unless the change is worth a refactorization
+    (growth by at least ``hold[1]``) or the error is close to the tolerance (``f < hold[0]``,
+    i.e. ``err > (0.9/hold[0])^3``); a step that fails the error test is retried with ``dt f``
+    (at most ``0.9 dt``) on the same factors, a step whose Newton solve fails with ``dt shrink``.
+
+    ``newton`` holds options for :func:`newton_solve`. With ``rtol`` and ``newton_safety``, the
+    Newton tolerance follows the error tolerance unless ``newton`` sets it: the iteration
+    stops when its step is below ``newton_safety (atol + rtol |u|)`` (RMS), with no separate
+    residual test (``ftol = inf``), and the chord iteration refactors only when the residual
+    contracts by less than ``contraction = 0.7`` per iteration. It is then within
+    ``rho / (1 - rho) newton_safety`` of its limit (``rho`` the contraction), at the default
+    0.1 at most 0.23 of the local error allowed per step and usually far less (``rho`` is
+    below 0.1 on most steps): the error control, not Newton, sets the accuracy. Measured on
+    the Fig. 3 thread at rtol 1e-4: the plateau h_min moves by 2e-6 between newton_safety 0.1
+    and 0.05 or full Newton tolerances, against a time-step error of 2-4e-4, and Newton takes
+    1.7 iterations per step instead of 5.8. Fixed steps keep Newton's own tolerances (there
+    is no error estimate to tie them to).
+
     ``reuse_factors`` (with ``newton={"chord": True}``) starts each step's Newton iteration
     from the previous step's Jacobian factors instead of refactoring at the predictor; they
-    are refreshed when the BDF coefficient ``a0/dt`` changes by more than ``reuse_change``
-    (relative), when chord iteration stops contracting, and before a failed step is retried.
+    are refreshed when the BDF coefficient ``a0/dt`` differs by more than ``reuse_change``
+    (relative; default 0.2 for fixed steps, 0.7 with ``rtol``, so that a doubled step keeps
+    its factors) from the one they were factored at, when chord iteration stops contracting,
+    and before a step whose Newton solve failed is retried. One factorization costs as much
+    as 40-120 chord iterations at the Fig. 3 grids, so a slower contraction on stale factors
+    is the cheaper trade.
     The converged solution meets the same Newton tolerances either way: only the number of
     factorizations (the expensive part at large grids) changes.
-    ``on_step(t, u, g, newton_iterations, factorizations)`` is called after every accepted
-    step (progress, checkpoints).
+    ``on_step(t, u, g, newton_iterations, factorizations, dt_next)`` is called after every
+    accepted step (progress, checkpoints; ``dt_next`` is the step the run takes next, before
+    the clip to ``t_end``).
     ``previous = (u_prev, dt_prev)`` resumes a run mid-way: the first step is then BDF2 on
     the saved previous state instead of BDF1, so a resumed run repeats an uninterrupted one.
     """
     if not (t_end > t0 and dt0 > 0):
         raise ValueError("need t_end > t0 and dt0 > 0")
+    if not 0 < hold[0] <= 1 <= hold[1]:
+        raise ValueError(f"hold must be (lo, hi) with 0 < lo <= 1 <= hi, got {hold}")
     dt_min = dt0 * 1e-6 if dt_min is None else dt_min
     dt_max = (t_end - t0) if dt_max is None else dt_max
     newton_kw = dict(newton or {})
+    if rtol is not None and newton_safety is not None:
+        newton_kw = {"rtol": newton_safety * rtol, "atol": newton_safety * atol,
+                     "ftol": float("inf"), "contraction": 0.7, **newton_kw}
+    if reuse_change is None:
+        reuse_change = 0.2 if rtol is None else 0.7
     options = tuple(sorted(newton_kw.items()))
 
-    def step(u, up, g, t, dt, dtp, first, args, fac, fresh):
-        return _jitted_step((residual, u, up, g, t, dt, dtp, first, args, periodic, options),
-                            fac, fresh)
+    def step(u, up, g, t, dt, dtp, first, args, fac, fresh, guess):
+        return _jitted_step((residual, u, up, g, t, dt, dtp, first, args, periodic, options,
+                             guess), fac, fresh)
 
     ts, us, gs, its, dts = [t0], [np.asarray(u0)], [np.asarray(g0)], [0], [0.0]
     nfs = [0]
     fac = placeholder(*np.shape(u0), np.shape(g0)[0], periodic=periodic,
                       dtype=jnp.asarray(u0).dtype)
-    fac_coef = None  # a0/dt of the held factors; None: nothing usable held
+    fac_coef = None  # a0/dt the held factors were computed at; None: nothing usable held
     u, g = jnp.asarray(u0), jnp.asarray(g0)
     u_prev, t, dt, dt_prev, first = u, t0, dt0, dt0, True
     if previous is not None:
         u_prev, dt_prev, first = jnp.asarray(previous[0]), float(previous[1]), False
     rejected, status, message, event = 0, RunStatus.COMPLETED, f"reached t_end = {t_end}", -1
+    # times as arrays: Python floats would be static under filter_jit (one compile per dt)
+    f64 = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
     start = time.perf_counter()
     for _ in range(max_steps):
         if t >= t_end - 1e-12 * max(1.0, abs(t_end)):
             break
         dt = min(dt, t_end - t, dt_max)
-        # times as arrays: Python floats would be static under filter_jit (one compile per dt)
-        f64 = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
         a0 = float(bdf2_coefficients(dt, dt_prev, first)[0])
         fresh = not (reuse_factors and fac_coef is not None
                      and abs(a0 / dt - fac_coef) <= reuse_change * fac_coef)
-        # ``first`` traced too: one compiled step serves the BDF1 start and the BDF2 steps
-        sol, _ = step(u, u_prev, g, f64(t), f64(dt), f64(dt_prev), jnp.asarray(first), args,
-                      fac, jnp.asarray(fresh))
-        # ``fac`` was donated: hold the returned factors (on a rejected or retried step they
-        # are refreshed before use, since ``fac_coef`` is cleared)
-        fac = sol.factors
-        ok = int(sol.result) == SUCCESS and bool(jnp.all(jnp.isfinite(sol.u)))
-        if not ok and not fresh:
-            fac_coef = None  # retry the same step with a fresh Jacobian before shrinking
-            continue
-        err = 0.0
-        if ok and rtol is not None and len(ts) >= 3:
-            # Milne device: quadratic extrapolation through the last three accepted states
-            # is O(dt^3) like BDF2; for constant steps the BDF2 local error is then
-            # (2/9) / (1 + 2/9) = 2/11 of the corrector-predictor difference.
-            tq = np.array(ts[-3:])
-            t1 = t + dt
+        if len(ts) >= 3:
+            # quadratic extrapolation through the last three accepted states: the Newton
+            # guess, and the Milne predictor of the error estimate (O(dt^3) like BDF2)
+            tq, t1 = np.array(ts[-3:]), t + dt
             lag = [np.prod([(t1 - tq[m]) / (tq[i] - tq[m]) for m in range(3) if m != i])
                    for i in range(3)]
-            pred = sum(c * jnp.asarray(us[-3 + i]) for i, c in enumerate(lag))
+            pred = jnp.asarray(sum(c * us[-3 + i] for i, c in enumerate(lag)))
+        else:
+            w = dt / dt_prev
+            pred = u if first else u + w * (u - u_prev)
+        # ``first`` traced too: one compiled step serves the BDF1 start and the BDF2 steps
+        sol, _ = step(u, u_prev, g, f64(t), f64(dt), f64(dt_prev), jnp.asarray(first), args,
+                      fac, jnp.asarray(fresh), pred)
+        # ``fac`` was donated: hold the returned factors; they belong to this step's a0/dt
+        # when the step factored (at the start or inside Newton)
+        fac = sol.factors
+        converged = int(sol.result) == SUCCESS and bool(jnp.all(jnp.isfinite(sol.u)))
+        if converged and int(sol.factorizations) > 0:
+            fac_coef = a0 / dt
+        if not converged and not fresh:
+            fac_coef = None  # retry the same step with a fresh Jacobian before shrinking
+            continue
+        err, ok = 0.0, converged
+        if ok and rtol is not None and len(ts) >= 3:
+            # Milne device: for constant steps the BDF2 local error is
+            # (2/9) / (1 + 2/9) = 2/11 of the corrector-predictor difference.
             scale = atol + rtol * jnp.abs(sol.u)
             err = float(jnp.sqrt(jnp.mean((2 / 11 * (sol.u - pred) / scale) ** 2)))
             ok = err <= 1.0
         if not ok:
-            fac_coef = None
             rejected += 1
-            dt *= shrink
+            if converged:  # error test failed: the factors stay usable
+                factor = float(np.clip(0.9 * err ** (-1 / 3), 0.2, 0.9))
+            else:
+                fac_coef, factor = None, shrink
+            dt *= factor
             if dt < dt_min:
                 status = RunStatus.FAILED
-                message = (f"step rejected at t = {t:.6g} with dt = {dt / shrink:.3g} < dt_min "
+                message = (f"step rejected at t = {t:.6g} with dt = {dt / factor:.3g} < dt_min "
                            f"after Newton failure or error test; last good state kept")
                 break
             continue
@@ -195,17 +241,18 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         its.append(int(sol.iterations))
         nfs.append(int(sol.factorizations))
         dts.append(dt)
-        fac, fac_coef = sol.factors, a0 / dt
+        if rtol is not None:
+            factor = float(np.clip(0.9 * max(err, 1e-10) ** (-1 / 3), 0.2, 2.0))
+            if not hold[0] <= factor < hold[1]:
+                dt *= factor
+        else:
+            dt = min(dt * grow, dt0)
         if on_step is not None:
-            on_step(t, u, g, int(sol.iterations), int(sol.factorizations))
+            on_step(t, u, g, int(sol.iterations), int(sol.factorizations), dt)
         hit = [i for i, ev in enumerate(events) if bool(ev(t, u, g))]
         if hit:
             status, message, event = RunStatus.EVENT, f"event {hit[0]} at t = {t:.6g}", hit[0]
             break
-        if rtol is not None:
-            dt = dt * float(np.clip(0.9 * max(err, 1e-10) ** (-1 / 3), 0.2, 2.0))
-        else:
-            dt = min(dt * grow, dt0)
     else:
         status, message = RunStatus.FAILED, f"max_steps = {max_steps} reached at t = {t:.6g}"
     return Run(t=np.array(ts), u=np.stack(us), g=np.stack(gs), newton_iterations=np.array(its),

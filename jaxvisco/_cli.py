@@ -69,6 +69,12 @@ def _count(lower: int):
     return parse
 
 
+def _rtol(text):
+    if str(text).strip().lower() in ("off", "none", "fixed"):
+        return None
+    return _real(positive=True)(text)
+
+
 def _lam(text):
     if str(text).strip().lower() in ("inf", "infinity"):
         return "inf"
@@ -374,7 +380,7 @@ def _collapse(args) -> int:
     if args.model == "newtonian" and args.polymer_field != "auto":
         raise CLIError("--polymer-field does not apply to --model newtonian (no polymer)")
     if args.dt_max is not None and args.rtol is None:
-        raise CLIError("--dt-max applies to adaptive steps: give --rtol as well")
+        raise CLIError("--dt-max applies to adaptive steps: not with --rtol off")
     try:
         material = _thread_material(args)
         if method == "mixed":  # its own checks (lam = inf, a = +-1)
@@ -384,8 +390,8 @@ def _collapse(args) -> int:
                           polymer_field=args.polymer_field)
     except ValueError as e:
         raise CLIError(_as_flags(str(e))) from None
-    bound = args.dt if args.rtol is None else args.dt_max
-    if bound is not None and args.t_end / bound > args.max_steps:
+    bound = args.dt if args.rtol is None else (args.dt_max or _threadrun.DT_MAX)
+    if args.t_end / bound > args.max_steps:
         raise CLIError(f"--t-end {args.t_end:g} needs {math.ceil(args.t_end / bound)} steps of "
                        f"{'--dt' if args.rtol is None else '--dt-max'} {bound:g}, more than "
                        f"--max-steps {args.max_steps}: raise --max-steps or the step")
@@ -572,18 +578,21 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--nxi", type=count(5), default=201,
                    help="xi points (Fig. 3: 101 under-resolves the thread/drop junction)")
     c.add_argument("--neta", type=count(3), default=9, help="Chebyshev eta points")
-    c.add_argument("--dt", type=positive, default=0.1,
-                   help="time step (Fig. 3: lam = inf keeps the collapse's dt^2 error; the "
-                        "plateau is 2.2e-3 off at dt 0.25, 3.9e-4 at 0.1, 9e-5 at 0.05)")
-    c.add_argument("--t-end", type=positive, default=60.0,
-                   help="end time (60: the Fig. 3 thread has collapsed onto its plateau)")
+    c.add_argument("--dt", type=positive, default=0.05,
+                   help="the first step, or with --rtol off every step (Fig. 3: lam = inf "
+                        "keeps the collapse's dt^2 error; h_min(60) 6e-5 off at dt 0.1)")
+    c.add_argument("--t-end", type=positive, default=1000.0,
+                   help="end time; the run stops earlier when steady (--steady-speed)")
     c.add_argument("--max-steps", type=count(1), default=100_000,
                    help="most accepted steps; a run that cannot reach --t-end is refused")
-    c.add_argument("--rtol", type=positive, default=None,
-                   help="adaptive steps by local error control (then --dt is the first step)")
-    c.add_argument("--dt-max", type=positive, default=None, help="largest step with --rtol")
-    c.add_argument("--steady-speed", type=positive, default=1e-6,
-                   help="status steady once the largest speed stays below this ...")
+    c.add_argument("--rtol", type=_rtol, default=1e-4,
+                   help="adaptive steps by local error control, --dt the first (Fig. 3 at "
+                        "1e-4: ~200 steps, plateau 2-4e-4 off); off: fixed steps of --dt")
+    c.add_argument("--dt-max", type=positive, default=None,
+                   help="largest step with --rtol (default 10)")
+    c.add_argument("--steady-speed", type=positive, default=1e-5,
+                   help="status steady once the largest speed stays below this (the Fig. 3 "
+                        "rest state at 9 x 201 keeps 1.4e-6) ...")
     c.add_argument("--steady-window", type=_real(lower=0.0), default=1.0,
                    help="... for this long (time units)")
     c.add_argument("--energy-rtol", type=positive, default=1e-3,

@@ -427,9 +427,14 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
     BDF2 with step ``dt`` (halved on Newton failure down to ``dt_min``, grown back after).
     With ``rtol`` the step follows the local error estimate instead (Milne device, RMS of the
     components weighted by ``atol + rtol |u|``; ``dt`` is then the first step and ``dt_max``
-    the largest). With ``lam = inf`` the conformation tensor remembers the whole history, so
-    the time-step error of the fast collapse stays in the final shape: choose ``dt`` for the
-    collapse, not for the plateau. ``reuse_factors`` starts each step's chord Newton iteration
+    the largest, default 10), held unless a change is worth a refactorization, and Newton's
+    tolerance follows the error tolerance (see :func:`jaxvisco._bdf.integrate`). Measured on
+    the Fig. 3 scene (9 x 201, from dt = 0.05): rtol = 1e-4 reaches the plateau in about 200
+    steps against 600 at dt = 0.1, with h_min(60) 2-4e-4 from the dt -> 0 value (6e-5 at
+    dt = 0.1; ``benchmarks/eulerian.py``, part ``adaptive``). With ``lam = inf`` the
+    conformation tensor remembers the whole history, so the time-step error of the fast
+    collapse stays in the final shape: choose ``dt`` (or ``rtol``) for the collapse, not for
+    the plateau. ``reuse_factors`` starts each step's chord Newton iteration
     from the previous step's Jacobian factors (see :func:`jaxvisco._bdf.integrate`): same
     tolerances, far fewer factorizations; ``history["factorizations"]`` counts them per step.
 
@@ -442,10 +447,12 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
     ``checkpoint_every`` seconds of wall time and at the end; ``resume`` (such a file)
     continues a run where its checkpoint left it, refusing a checkpoint of another scene,
     material or time stepping: for fixed steps the same steps, with the same result to the
-    Newton tolerance (the resumed run refactors at its first step; with ``rtol`` the step
-    restarts at ``dt``). ``run_options`` are those of :func:`jaxvisco._threadrun.drive`:
-    ``checkpoint_steps``, ``checkpoint_dt``, ``history_file``, ``steady_window``,
-    ``energy_rtol``, ``max_steps``, ``handle_signals``. ``polymer_field`` chooses labels
+    Newton tolerance (the resumed run refactors at its first step); with ``rtol`` it goes on
+    with the step it had, but its predictor and error estimate start afresh, so its steps
+    differ from an uninterrupted run's within the error tolerance. ``run_options`` are those
+    of :func:`jaxvisco._threadrun.drive`: ``checkpoint_steps``, ``checkpoint_dt``,
+    ``history_file``, ``steady_window``, ``integrator``, ``energy_rtol``, ``max_steps``,
+    ``handle_signals``. ``polymer_field`` chooses labels
     or the conformation tensor for an elastic polymer (see :class:`Scene`; default: labels
     wherever they apply).
     """

@@ -189,6 +189,14 @@ class _History:
         self.file.close()
 
 
+# The default largest step with ``rtol``: the slowest relaxation of the thread scenes (the
+# viscoelastic creep onto the Fig. 3 plateau decays over about 40 time units, Oh/G = 66) is
+# still followed by several steps, so ``steady`` (5 steps below the speed) ends within about
+# 50 time units of the flow falling below ``steady_speed``. Unbounded, the controller grows
+# the step to hundreds of time units on the plateau and the decay is skipped.
+DT_MAX = 10.0
+
+
 def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=HISTORY,
           dt: float, t_end: float, dt_min=None, dt_max=None, rtol=None, atol=1e-6,
           h_break: float = 0.02, steady_speed: float = 1e-6, steady_window: float = 1.0,
@@ -197,7 +205,7 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
           checkpoint_steps: int | None = None, checkpoint_dt: float | None = None,
           resume=None, history_file=None, max_steps: int = 100_000,
           handle_signals: bool = False, progress=None, events=(), scene=None,
-          material=None) -> Collapse:
+          material=None, integrator: dict | None = None) -> Collapse:
     """Integrate ``residual`` from ``u_init`` with :func:`jaxvisco._bdf.integrate` and keep
     everything a user needs of the run (see :func:`jaxvisco.collapse` for the options).
 
@@ -207,7 +215,10 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
     interrupt and at the end, each time atomically; ``history_file`` (a path) receives each
     accepted step's history row as it is computed. The checkpoint records the run (see
     :func:`run_record`); ``resume`` refuses a checkpoint of another run and names what
-    differs; only ``t_end`` and the output options may change. With ``handle_signals`` (the
+    differs; only ``t_end`` and the output options may change. ``integrator`` holds further
+    options of :func:`jaxvisco._bdf.integrate` (``hold``, ``newton_safety``,
+    ``reuse_change``, ``grow``, ``shrink``: the step control's knobs, for studies of what
+    each buys). With ``handle_signals`` (the
     CLI) SIGINT and SIGTERM end the run after the current step with status ``interrupted``
     (a second SIGINT aborts at once); without it a ``KeyboardInterrupt`` still saves the
     checkpoint before it propagates.
@@ -239,9 +250,11 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
     record = run_record(scene, material, dt=dt, rtol=rtol, atol=atol, dt_min=dt_min,
                         dt_max=dt_max, h_break=h_break, newton=json.dumps(newton or {},
                         sort_keys=True), reuse_factors=reuse_factors,
+                        **({"integrator": json.dumps(integrator, sort_keys=True)}
+                           if integrator else {}),
                         snapshot_every=int(snapshot_every))
     hist = {k: [] for k in columns}
-    previous, t0 = None, 0.0
+    previous, t0, dt_first = None, 0.0, dt
     nx = np.shape(u_init)[0]
     if resume is not None:
         ck = read_checkpoint(resume)
@@ -259,6 +272,8 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
         if not t_end > t0:
             raise ValueError(f"the checkpoint is at t = {t0:.6g}: t_end = {t_end} is not later")
         previous = (ck["u_prev"], float(ck["dt_prev"])) if float(ck["dt_prev"]) > 0 else None
+        if rtol is not None and "dt_next" in ck:
+            dt_first = float(ck["dt_next"])  # an adaptive run goes on with the step it had
         for k in columns:
             # checkpoints from before a history column existed: NaN for that column
             hist[k] = list(ck["history_" + k]) if "history_" + k in ck else \
@@ -266,6 +281,8 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
         snaps_t, snaps = list(ck["snapshot_times"]), list(ck["snapshots"])
     else:
         snaps_t, snaps = [t0], [np.asarray(u_init)]
+    if rtol is not None and dt_max is None:
+        dt_max = DT_MAX
     bound = dt if rtol is None else dt_max
     if bound is not None and (t_end - t0) / bound > max_steps * (1 + 1e-12):
         raise ValueError(f"t_end = {t_end:g} needs {math.ceil((t_end - t0) / bound)} steps of "
@@ -273,7 +290,7 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
     state = {"t": t0, "u": np.asarray(u_init), "u_prev": None if previous is None else
              np.asarray(previous[0]), "dt_prev": 0.0 if previous is None else previous[1],
              "steps": 0, "saved": time.perf_counter(), "saved_t": t0, "saved_step": 0,
-             "stop": None, "below_since": None}
+             "stop": None, "below_since": None, "dt_next": dt_first}
 
     def row_of(t, u, it, nf, dtv):
         dg = {k: float(v) for k, v in diagnostics(u, args).items()}
@@ -289,6 +306,7 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
         def write(tmp):
             with open(tmp, "wb") as fh:
                 np.savez(fh, t=state["t"], u=state["u"], u_prev=up, dt_prev=state["dt_prev"],
+                         dt_next=state["dt_next"],
                          snapshot_times=np.asarray(snaps_t), snapshots=np.stack(snaps),
                          record=np.asarray(json.dumps(record)), **extra)
 
@@ -305,8 +323,9 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
     writer = None if history_file is None else _History(history_file, columns, hist)
     save()
 
-    def on_step(t, u, g, it, nf):
+    def on_step(t, u, g, it, nf, dt_next):
         t = float(t)
+        state["dt_next"] = float(dt_next)
         row, dg = row_of(t, u, it, nf, t - state["t"])
         if energy_rtol is not None:
             rise = energy(row) - energy({k: hist[k][-1] for k in row})
@@ -382,10 +401,10 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
     newton = {"chord": True, "implicit": False, **(newton or {})}
     try:
         run = _bdf.integrate(residual, u_init, jnp.zeros((0,)), args, t0=t0, t_end=t_end,
-                             dt0=dt, dt_min=dt * 1e-3 if dt_min is None else dt_min,
+                             dt0=dt_first, dt_min=dt * 1e-3 if dt_min is None else dt_min,
                              dt_max=dt_max, rtol=rtol, atol=atol, events=predicates,
                              newton=newton, on_step=on_step, reuse_factors=reuse_factors,
-                             previous=previous, max_steps=max_steps)
+                             previous=previous, max_steps=max_steps, **(integrator or {}))
     except KeyboardInterrupt:
         save()
         raise

@@ -166,3 +166,37 @@ def test_gradient_through_a_checkpointed_run():
     fd = central_difference(lambda s: float(final(2.0 + s)), 0.0, 1e-5)
     assert float(jax.grad(final)(2.0)) == pytest.approx(fd, rel=1e-6)
     assert float(jax.jacfwd(final)(2.0)) == pytest.approx(fd, rel=1e-6)
+
+
+def _adaptive(**kw):
+    u0 = exact(0.0, height(0.0) * ETA, XI)
+    opts = dict(t0=0.0, t_end=3.0, dt0=0.01, rtol=1e-5, atol=1e-8, reuse_factors=True,
+                newton={"chord": True})
+    return _bdf.integrate(diffusion_residual, u0, jnp.zeros(0), None, **{**opts, **kw})
+
+
+def test_hold_band_keeps_the_step_and_the_factors():
+    """With the hold band the step changes only by a factor of 2 or on a near-failing
+    error, so most steps repeat the last one (and may keep its factors); without it
+    (hold = (1, 1)) nearly every step takes a new dt. Both meet the error tolerance: they
+    agree within the time-step error of rtol 1e-5 over ~90 steps. (What the hold saves in
+    factorizations on the thread: ``benchmarks/eulerian.py``, part ``adaptive``.)"""
+    held, free = _adaptive(), _adaptive(hold=(1.0, 1.0))
+    assert held.status == free.status == "completed"
+    ratios = held.dt[3:-1] / held.dt[2:-2]  # accepted steps (the last one ends at t_end)
+    assert np.mean(np.isclose(ratios, 1.0, rtol=1e-12)) > 0.5
+    assert np.mean(np.isclose(free.dt[3:-1] / free.dt[2:-2], 1.0, rtol=1e-12)) < 0.2
+    np.testing.assert_allclose(held.u[-1], free.u[-1], atol=2e-4)
+
+
+def test_newton_tolerance_follows_the_error_tolerance():
+    """Newton stopped at a tenth of the error tolerance (the default) against Newton to
+    1e-10: the two runs agree far below the time-step error (the difference between
+    rtol 1e-5 and 1e-6 runs), with fewer Newton iterations."""
+    tied, tight = _adaptive(), _adaptive(newton_safety=None)
+    finer = _adaptive(rtol=1e-6)
+    time_error = np.max(np.abs(tight.u[-1] - finer.u[-1]))
+    assert np.max(np.abs(np.interp(1.5, tied.t, tied.u[:, 0, 0])
+                         - np.interp(1.5, tight.t, tight.u[:, 0, 0]))) < 0.2 * time_error
+    np.testing.assert_allclose(tied.u[-1], tight.u[-1], atol=0.2 * time_error)
+    assert tied.newton_iterations.sum() < 0.7 * tight.newton_iterations.sum()

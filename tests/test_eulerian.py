@@ -134,7 +134,7 @@ def test_second_run_with_other_parameters_reuses_the_compiled_step():
 def test_cli_collapse_writes_outputs_and_resumes(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["collapse", "--model", "oldroyd-b", "--G", "0.1", "--Oh", "0.79", "--nxi", "21",
-            "--neta", "7", "--dt", "0.2", "--t-end", "1.0", "--out", str(out)]
+            "--neta", "7", "--rtol", "off", "--dt", "0.2", "--t-end", "1.0", "--out", str(out)]
     assert cli(args) == 0
     text = capsys.readouterr().out
     assert "h_min" in text and "[" in text

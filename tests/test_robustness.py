@@ -61,9 +61,10 @@ BAD_COLLAPSE = [
     (["--steady-speed", "nan"], "argument --steady-speed"),
     (["--checkpoint-every", "nan"], "argument --checkpoint-every"),
     (["--max-steps", "-5"], "argument --max-steps"),
-    (["--dt", "1e-6", "--t-end", "0.3"], "--max-steps 100000"),
+    (["--rtol", "off", "--dt", "1e-6", "--t-end", "0.3"], "--max-steps 100000"),
     (["--rtol", "1e-4", "--dt-max", "1e-7"], "--max-steps"),
-    (["--dt-max", "1"], "--rtol"),
+    (["--rtol", "off", "--dt-max", "1"], "--rtol off"),
+    (["--rtol", "-1"], "argument --rtol"),
     (["--t-end", "inf"], "argument --t-end"),
     (["--eps", "2"], "--eps must satisfy"),
     (["--nxi", "3"], "argument --nxi"),
@@ -191,10 +192,29 @@ def test_api_resume_checks_the_record(tmp_path):
                     **{**kw, "dt": 0.25})
 
 
+def test_adaptive_resume_goes_on_with_the_step_it_had(tmp_path):
+    """With ``rtol`` the checkpoint keeps the controller's next step: the resumed run takes
+    it (rather than restarting at ``dt``), and it ends within the error tolerance of an
+    uninterrupted run (its predictor and error estimate restart, so its steps differ)."""
+    ck = tmp_path / "ck.npz"
+    mat = jv.OldroydB(0.1, float("inf"), 0.79)
+    kw = dict(eps=0.05, n_xi=21, n_eta=7, dt=0.05, rtol=1e-4)
+    first = jv.collapse(mat, t_end=3.0, checkpoint=ck, **kw)
+    dt_next = float(np.load(ck)["dt_next"])
+    assert dt_next > 2 * kw["dt"]  # the controller had grown the step
+    more = jv.collapse(mat, t_end=6.0, resume=ck, **kw)
+    full = jv.collapse(mat, t_end=6.0, **kw)
+    n = len(first.history["t"])
+    assert more.history["dt"][n] == pytest.approx(min(dt_next, 6.0 - 3.0), rel=1e-12)
+    # local errors of rtol 1e-4 on h ~ 1, accumulated over a few tens of steps
+    assert abs(more.history["h_min"][-1] - full.history["h_min"][-1]) < 1e-3
+    assert more.status == full.status == "completed"
+
+
 # ------------------------------------------------------------------ interrupts and kills
 
 
-RUN = [*SMALL, "--dt", "0.02", "--t-end", "4", "--checkpoint-steps", "20",
+RUN = [*SMALL, "--rtol", "off", "--dt", "0.02", "--t-end", "4", "--checkpoint-steps", "20",
        "--checkpoint-every", "1000"]
 
 
