@@ -12,7 +12,8 @@ scene to steady state against resolution.
   steps, each change of the step control switched on in turn: steps, factorizations, Newton
   iterations, wall time and the time-step error of h_min(60) against dt -> 0;
 - fig3: the paper's 22 x 1000 Fig. 3 run to t = 100 with adaptive steps (rtol 1e-4), wall
-  time with compilation, against the converged elastic equilibrium;
+  time with compilation, against the converged elastic equilibrium; fig3-fixed (not in the
+  default parts: 15 minutes) the same with the fixed dt = 0.05 of before;
 - scene: the Fig. 3 scene to steady state (or t_end) at a ladder of resolutions; h_min(t)
   of each against the finest on common times, wall time, so that a user can pick the
   cheapest resolution within a tolerance;
@@ -130,8 +131,9 @@ def adaptive(n_xi=201, n_eta=9, rtols=(1e-4, 1e-5)):
 
 
 def fig3_paper(n_xi=1000, n_eta=22, t_end=100.0, rtol=1e-4):
-    """The paper's Fig. 3 run (22 x 1000) to t = 100 with adaptive steps, from a cold start
-    (compilation included), and its plateau against the converged elastic equilibrium."""
+    """The paper's Fig. 3 run (22 x 1000) to t = 100 with adaptive steps (or, rtol None, the
+    fixed dt = 0.05 of before), from a cold start (compilation included), and its plateau
+    against the converged elastic equilibrium."""
     jax.clear_caches()
     t0 = time.perf_counter()
     run = eu.collapse(fig3(), eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, dt=0.05, t_end=t_end,
@@ -233,6 +235,8 @@ def main():
         out["adaptive"] = adaptive()
     if "fig3" in args.parts:
         out["fig3_paper"] = fig3_paper()
+    if "fig3-fixed" in args.parts:
+        out["fig3_paper_fixed_dt"] = fig3_paper(rtol=None)
     if "convergence" in args.parts:
         out["convergence"] = convergence(which=args.ladders)
     if "models" in args.parts:

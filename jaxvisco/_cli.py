@@ -587,7 +587,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="most accepted steps; a run that cannot reach --t-end is refused")
     c.add_argument("--rtol", type=_rtol, default=1e-4,
                    help="adaptive steps by local error control, --dt the first (Fig. 3 at "
-                        "1e-4: ~200 steps, plateau 2-4e-4 off); off: fixed steps of --dt")
+                        "1e-4: 214 steps to steady, h_min(60) 1.9e-4 off); off: fixed steps")
     c.add_argument("--dt-max", type=positive, default=None,
                    help="largest step with --rtol (default 10)")
     c.add_argument("--steady-speed", type=positive, default=1e-5,

@@ -429,8 +429,8 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
     components weighted by ``atol + rtol |u|``; ``dt`` is then the first step and ``dt_max``
     the largest, default 10), held unless a change is worth a refactorization, and Newton's
     tolerance follows the error tolerance (see :func:`jaxvisco._bdf.integrate`). Measured on
-    the Fig. 3 scene (9 x 201, from dt = 0.05): rtol = 1e-4 reaches the plateau in about 200
-    steps against 600 at dt = 0.1, with h_min(60) 2-4e-4 from the dt -> 0 value (6e-5 at
+    the Fig. 3 scene (9 x 201, from dt = 0.05): rtol = 1e-4 is steady (speed 1e-5) in 214
+    steps against 1672 at dt = 0.1, with h_min(60) 1.9e-4 from the dt -> 0 value (6.4e-5 at
     dt = 0.1; ``benchmarks/eulerian.py``, part ``adaptive``). With ``lam = inf`` the
     conformation tensor remembers the whole history, so the time-step error of the fast
     collapse stays in the final shape: choose ``dt`` (or ``rtol``) for the collapse, not for
