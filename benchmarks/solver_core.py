@@ -12,6 +12,9 @@ For each size, in one process and on the same matrix:
   in the natural column order, which keeps the band; its default COLAMD order only on the
   smallest grid, where it is already 20x slower) and LAPACK's banded ``dgbtrf``/``dgbtrs`` on
   the scalar band form;
+- factor and solve time of the partitioned factorization (``method="partitioned"``, the
+  default on an accelerator: about sqrt(n) interiors factored as one batched scan) on the
+  same matrix and device, and its agreement with the scan LU;
 - factor throughput in GFLOP/s (12.7 n b^3 flops for the block LU) as a fraction of this
   process's float64 matrix-multiply rate at the block size and at 2000 x 2000;
 - jit compile time of assembly + factor + solve (first call minus a steady call);
@@ -139,6 +142,13 @@ def bench(n_eta, n_xi, dense_limit_bytes, splu_limit):
     F = fac(J)
     _, rec["solve_s"] = timed(lambda: sol(F, rhs), repeats=3)
     x = sol(F, rhs)
+    # the accelerator factorization (default on a GPU) on the same matrix, on this device
+    fac_p = jax.jit(lambda J: bd.factor(J, method="partitioned"))
+    _, rec["factor_partitioned_s"] = timed(lambda: fac_p(J), repeats=3)
+    Fp = fac_p(J)
+    _, rec["solve_partitioned_s"] = timed(lambda: sol(Fp, rhs), repeats=3)
+    rec["partitioned_parts"] = int(Fp.band.V.shape[0]) if isinstance(Fp.band, bd._PartLU) else 1
+    rec["partitioned_agrees"] = float(jnp.max(jnp.abs(sol(Fp, rhs) - x)) / jnp.max(jnp.abs(x)))
     Rx, _ = bd.matvec(J, x, g)
     rec["solve_residual_rel"] = float(jnp.max(jnp.abs(Rx - rhs)) / jnp.max(jnp.abs(rhs)))
     flops = 12.67 * n_xi * b**3
@@ -191,6 +201,7 @@ def bench(n_eta, n_xi, dense_limit_bytes, splu_limit):
 
     rec["backward_error"] = backward(np.asarray(x).ravel())
     rec["lapack_backward_error"] = backward(xb)
+    rec["partitioned_backward_error"] = backward(np.asarray(sol(Fp, rhs)).ravel())
     rec["factor_speedup_vs_lapack_band"] = rec["lapack_band_factor_s"] / rec["factor_s"]
     if rec["dense_jacfwd_s"]:
         rec["assembly_speedup_vs_dense"] = rec["dense_jacfwd_s"] / rec["assemble_s"]
@@ -228,7 +239,12 @@ def main():
               f"(splu {fmt(rec['splu_solve_s'])})  {rec['factor_gflops']:5.1f} GFLOP/s = "
               f"{rec['fraction_of_matmul_block']:.2f} of matmul(b), "
               f"{rec['fraction_of_matmul_2000']:.2f} of matmul(2000)  "
-              f"dense jacfwd {rec['dense_jacfwd_s']}  peak {rec['peak_rss_gib']:.1f} GiB",
+              f"dense jacfwd {rec['dense_jacfwd_s']}  partitioned factor "
+              f"{rec['factor_partitioned_s']*1e3:.1f}ms solve {rec['solve_partitioned_s']*1e3:.1f}"
+              f"ms ({rec['partitioned_parts']} parts, agrees {rec['partitioned_agrees']:.1e}, "
+              f"backward error {rec['partitioned_backward_error']:.1e} against "
+              f"{rec['backward_error']:.1e})  "
+              f"peak {rec['peak_rss_gib']:.1f} GiB",
               flush=True)
     write_json(out, args.out)
 

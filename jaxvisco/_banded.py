@@ -271,7 +271,179 @@ def _band_solve_transpose(F: _BandLU, rhs: Array) -> Array:
     return x[..., 0] if vec else x
 
 
+# --------------------------------------------------------------------------- partitioned
+
+
+class _PartLU(eqx.Module, strict=True):
+    """Partitioned block LU for accelerators (a one-level nested dissection, as in SPIKE):
+    the columns are cut into ``P`` interiors of ``m`` columns separated by separators of
+    ``HALF`` columns, so that interiors do not couple to each other. With ``A_II`` the
+    block-diagonal interior part, ``V = A_II^{-1} A_IS`` (the spikes) and the separators'
+    Schur complement ``S = A_SS - A_SI V`` (block tridiagonal over the separators, blocks
+    of ``2b``), ``A x = r`` is ``z = A_II^{-1} r_I``, ``S x_S = r_S - A_SI z``,
+    ``x_I = z - V x_S``. The ``P`` interior factorizations and solves are one batched scan
+    of ``m`` steps instead of one scan of ``n`` (what an accelerator runs in parallel); the
+    Schur system is a scan of ``P - 1`` steps. No pivoting across blocks, as in
+    :class:`_BandLU`. Columns past ``n`` (padding to ``P m + 2 (P - 1)``) are identity."""
+
+    inner: _BandLU  # batched over P: (P, m, ...)
+    V: Array  # (P, m, b, 4b): A_pp^{-1} [A_{p, S_{p-1}}, A_{p, S_p}]
+    R: Array  # (P, 4b, 4, b): [A_{S_{p-1}, p}; A_{S_p, p}] on interior columns 0, 1, m-2, m-1
+    schur: _BandLU  # (P - 1) separators, blocks 2b
+    n: int = eqx.field(static=True)
+    m: int = eqx.field(static=True)
+
+
+def _partition_sizes(n: int, parts: int) -> tuple[int, int]:
+    """``(P, m)`` with ``P m + HALF (P - 1) >= n``, interiors of at least ``2 WIDTH`` columns."""
+    parts = max(1, min(parts, (n + HALF) // (2 * WIDTH + HALF)))
+    m = -(-(n - HALF * (parts - 1)) // parts)
+    return parts, m
+
+
+def _part_factor(bands: Array, parts: int) -> _PartLU:
+    n, _, b, _ = bands.shape
+    P, m = _partition_sizes(n, parts)
+    if P < 2:
+        raise ValueError("a partitioned factorization needs at least two parts")
+    total = P * m + HALF * (P - 1)
+    eye = jnp.eye(b, dtype=bands.dtype)
+    pad = jnp.zeros((total - n, WIDTH, b, b), bands.dtype).at[:, HALF].set(eye)
+    A = jnp.concatenate([bands, pad], axis=0)
+    starts = np.arange(P) * (m + HALF)
+    rows = starts[:, None] + np.arange(m)[None, :]  # (P, m) global columns of the interiors
+    i = np.arange(m)[:, None] + np.arange(WIDTH)[None, :] - HALF  # local column of each band
+    inside = (i >= 0) & (i < m)
+    inner_bands = jnp.where(jnp.asarray(inside)[None, :, :, None, None], A[rows], 0.0)
+    inner = jax.vmap(_band_factor)(inner_bands)
+    # A_{I_p, S}: rows 0, 1 reach the left separator, rows m-2, m-1 the right one
+    E = jnp.zeros((P, m, b, 2 * HALF * b), bands.dtype)
+    for r in range(HALF):  # left separator columns start-2, start-1 -> slots 0, 1
+        for d in range(HALF - r):
+            slot = r + d  # column start - 2 + slot
+            E = E.at[:, r, :, slot * b:(slot + 1) * b].set(A[rows[:, r], d])
+    for r in range(HALF):  # right separator columns start+m, start+m+1 -> slots 2, 3
+        row = m - HALF + r
+        for d in range(HALF + 1 + (HALF - 1 - r), WIDTH):
+            slot = HALF + (row + d - HALF - m)
+            E = E.at[:, row, :, slot * b:(slot + 1) * b].set(A[rows[:, row], d])
+    E = E.at[0, :, :, :HALF * b].set(0.0)  # no separator before the first interior
+    E = E.at[P - 1, :, :, HALF * b:].set(0.0)  # nor after the last
+    V = jax.vmap(_band_solve)(inner, E)
+    # A_{S, I_p} on interior columns (0, 1, m-2, m-1): separator rows (left s-2, s-1; right)
+    loc = np.array([0, 1, m - 2, m - 1])
+    R = jnp.zeros((P, 2 * HALF * b, 4, b), bands.dtype)
+    for side, offset in ((0, -HALF), (1, m)):
+        for k in range(HALF):  # separator row at interior-local column offset + k
+            for c, lc in enumerate(loc):
+                d = lc - (offset + k) + HALF
+                if 0 <= d < WIDTH:
+                    srow = starts + offset + k  # its global column (may be out of range)
+                    ok = (srow >= 0) & (srow < total)
+                    blk = A[np.clip(srow, 0, total - 1), d]
+                    blk = jnp.where(jnp.asarray(ok)[:, None, None], blk, 0.0)
+                    r0 = (side * HALF + k) * b
+                    R = R.at[:, r0:r0 + b, c, :].set(blk)
+    # Schur complement of the separators: A_SS minus each interior's R V
+    C = jnp.einsum("prcb,pcbs->prs", R, V[:, loc])  # (P, 4b, 4b)
+    h = HALF * b
+    sep = starts[:-1] + m  # first column of separator q (between interiors q and q+1)
+    D = jnp.zeros((P - 1, 2 * b, 2 * b), bands.dtype)
+    for r in range(HALF):
+        for c in range(HALF):
+            D = D.at[:, r * b:(r + 1) * b, c * b:(c + 1) * b].set(A[sep + r, c - r + HALF])
+    # C[p] has rows and columns (S_{p-1}; S_p): separator q gets the right corner of its
+    # left interior q and the left corner of its right interior q + 1, which also couples
+    # it to separator q + 1 (a block-tridiagonal system, held in the pentadiagonal form)
+    diag = D - C[:-1, h:, h:] - C[1:, :h, :h]
+    sb = jnp.zeros((P - 1, WIDTH, 2 * b, 2 * b), bands.dtype).at[:, HALF].set(diag)
+    if P > 2:
+        sb = sb.at[:-1, HALF + 1].set(-C[1:-1, :h, h:])  # (S_q, S_{q+1})
+        sb = sb.at[1:, HALF - 1].set(-C[1:-1, h:, :h])  # (S_{q+1}, S_q)
+    schur = _band_factor(sb)
+    return _PartLU(inner=inner, V=V, R=R, schur=schur, n=n, m=m)
+
+
+def _part_split(F: _PartLU, r: Array):
+    """Right-hand side (n, b, k) -> interiors (P, m, b, k) and separators (P-1, 2b, k)."""
+    P, m = F.V.shape[0], F.m
+    total = P * m + HALF * (P - 1)
+    r = jnp.concatenate([r, jnp.zeros((total - F.n,) + r.shape[1:], r.dtype)], axis=0)
+    starts = np.arange(P) * (m + HALF)
+    rI = r[starts[:, None] + np.arange(m)[None, :]]
+    sep = starts[:-1] + m
+    rS = r[sep[:, None] + np.arange(HALF)[None, :]]  # (P-1, 2, b, k)
+    return rI, rS.reshape(P - 1, HALF * r.shape[1], *r.shape[2:])
+
+
+def _part_join(F: _PartLU, xI: Array, xS: Array) -> Array:
+    P, b = F.V.shape[0], xI.shape[2]
+    xS = xS.reshape(P - 1, HALF, b, *xS.shape[2:])
+    pieces = []
+    for p in range(P):
+        pieces.append(xI[p])
+        if p < P - 1:
+            pieces.append(xS[p])
+    return jnp.concatenate(pieces, axis=0)[:F.n]
+
+
+def _part_solve(F: _PartLU, rhs: Array) -> Array:
+    vec = rhs.ndim == 2
+    r = rhs[..., None] if vec else rhs
+    m, b = F.m, r.shape[1]
+    loc = np.array([0, 1, m - 2, m - 1])
+    rI, rS = _part_split(F, r)
+    z = jax.vmap(_band_solve)(F.inner, rI)  # (P, m, b, k)
+    Rz = jnp.einsum("prcb,pcbk->prk", F.R, z[:, loc])  # (P, 4b, k)
+    h = HALF * b
+    yS = rS - Rz[:-1, h:] - Rz[1:, :h]
+    xS = _band_solve(F.schur, yS)  # (P-1, 2b, k)
+    zero = jnp.zeros((1,) + xS.shape[1:], xS.dtype)
+    around = jnp.concatenate([jnp.concatenate([zero, xS], 0),
+                              jnp.concatenate([xS, zero], 0)], axis=1)  # (P, 4b, k)
+    xI = z - jnp.einsum("pmbs,psk->pmbk", F.V, around)
+    x = _part_join(F, xI, xS)
+    return x[..., 0] if vec else x
+
+
+def _part_solve_transpose(F: _PartLU, rhs: Array) -> Array:
+    """``A^T x = r``: ``S^T y_S = r_S - V^T r_I``, ``x_I = A_II^{-T} (r_I - A_SI^T y_S)``."""
+    vec = rhs.ndim == 2
+    r = rhs[..., None] if vec else rhs
+    m, b = F.m, r.shape[1]
+    loc = np.array([0, 1, m - 2, m - 1])
+    h = HALF * b
+    rI, rS = _part_split(F, r)
+    Vr = jnp.einsum("pmbs,pmbk->psk", F.V, rI)  # (P, 4b, k)
+    yS = _band_solve_transpose(F.schur, rS - Vr[:-1, h:] - Vr[1:, :h])
+    zero = jnp.zeros((1,) + yS.shape[1:], yS.dtype)
+    around = jnp.concatenate([jnp.concatenate([zero, yS], 0),
+                              jnp.concatenate([yS, zero], 0)], axis=1)  # (P, 4b, k)
+    RTy = jnp.einsum("prcb,prk->pcbk", F.R, around)  # (P, 4, b, k)
+    rI = rI.at[:, loc].add(-RTy)
+    xI = jax.vmap(_band_solve_transpose)(F.inner, rI)
+    x = _part_join(F, xI, yS)
+    return x[..., 0] if vec else x
+
+
 # --------------------------------------------------------------------------- bordered
+
+
+def _solve_any(F, rhs):
+    return _part_solve(F, rhs) if isinstance(F, _PartLU) else _band_solve(F, rhs)
+
+
+def _solve_any_transpose(F, rhs):
+    if isinstance(F, _PartLU):
+        return _part_solve_transpose(F, rhs)
+    return _band_solve_transpose(F, rhs)
+
+
+def default_method() -> str:
+    """``"partitioned"`` on an accelerator (the default backend is a GPU or TPU), where its
+    batched interiors run in parallel, else ``"scan"`` (on CPU the scan is as fast and
+    simpler)."""
+    return "scan" if jax.default_backend() == "cpu" else "partitioned"
 
 
 class Factorization(eqx.Module, strict=True):
@@ -282,7 +454,7 @@ class Factorization(eqx.Module, strict=True):
     eliminated through its Schur complement ``S = D - C A^{-1} B``.
     """
 
-    band: _BandLU
+    band: _BandLU | _PartLU
     B: Array  # (n_int, b, s): interior rows, border columns
     C: Array  # (s, n_int, b): border rows, interior columns
     AinvB: Array  # (n_int, b, s)
@@ -333,17 +505,32 @@ def placeholder(n: int, b: int, m: int, *, periodic: bool = False,
     J = BandedJacobian(bands=jnp.zeros((n, WIDTH, b, b), dtype), ug=jnp.zeros((n, b, m), dtype),
                        gu=jnp.zeros((m, n, b), dtype), gg=jnp.zeros((m, m), dtype),
                        periodic=periodic)
-    shapes = jax.eval_shape(factor, J)
+    # the method read now, not from a trace cached under another default
+    method = default_method()
+    shapes = jax.eval_shape(lambda J: factor(J, method=method), J)
     return jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
 
 
-def factor(J: BandedJacobian) -> Factorization:
-    """Factor a block-banded (bordered, possibly periodic) Jacobian."""
+def factor(J: BandedJacobian, *, method: str | None = None,
+           parts: int | None = None) -> Factorization:
+    """Factor a block-banded (bordered, possibly periodic) Jacobian.
+
+    ``method``: ``"scan"`` (block LU as one scan over the columns), ``"partitioned"``
+    (:class:`_PartLU`, ``parts`` interiors, default about sqrt(n)) or ``None``
+    (:func:`default_method`). Both solve to round-off of each other."""
     n, b, m = J.shape
     bands, B, C, D = _split(J)
-    band = _band_factor(bands)
+    method = default_method() if method is None else method
+    if method not in ("scan", "partitioned"):
+        raise ValueError(f"method must be 'scan' or 'partitioned', got {method!r}")
+    n_int = bands.shape[0]
+    parts = max(2, round(n_int ** 0.5)) if parts is None else parts
+    if method == "partitioned" and _partition_sizes(n_int, parts)[0] >= 2:
+        band = _part_factor(bands, parts)
+    else:
+        band = _band_factor(bands)
     s = D.shape[0]
-    AinvB = _band_solve(band, B) if s else B
+    AinvB = _solve_any(band, B) if s else B
     S = D - jnp.einsum("sjb,jbt->st", C, AinvB)
     S_lu, S_perm = _lu(S) if s else (S, jnp.zeros((0,), jnp.int32))
     return Factorization(band=band, B=B, C=C, AinvB=AinvB, S_lu=S_lu, S_perm=S_perm, n=n, b=b,
@@ -365,7 +552,7 @@ def _from_interior(F: Factorization, xi: Array, t: Array):
 def solve(F: Factorization, r: Array, rg: Array) -> tuple[Array, Array]:
     """Solve ``J (x, y) = (r, rg)`` with the factors (``r`` (n, b), ``rg`` (m,))."""
     ri, rs = _to_interior(F, r, rg)
-    z = _band_solve(F.band, ri)
+    z = _solve_any(F.band, ri)
     if rs.shape[0] == 0:
         return _from_interior(F, z, rs)
     t = _lu_solve(F.S_lu, F.S_perm, rs - jnp.einsum("sjb,jb->s", F.C, z))
@@ -377,9 +564,9 @@ def solve_transpose(F: Factorization, r: Array, rg: Array) -> tuple[Array, Array
     """Solve ``J^T (x, y) = (r, rg)`` with the same factors."""
     ri, rs = _to_interior(F, r, rg)
     if rs.shape[0] == 0:
-        return _from_interior(F, _band_solve_transpose(F.band, ri), rs)
+        return _from_interior(F, _solve_any_transpose(F.band, ri), rs)
     # [[A^T, C^T], [B^T, D^T]]: Schur complement S^T = D^T - B^T A^{-T} C^T
-    w = _band_solve_transpose(F.band, ri)
+    w = _solve_any_transpose(F.band, ri)
     t = _lu_solve(F.S_lu, F.S_perm, rs - jnp.einsum("jbs,jb->s", F.AinvB, ri), trans=True)
-    xi = w - _band_solve_transpose(F.band, jnp.einsum("sjb,s->jb", F.C, t))
+    xi = w - _solve_any_transpose(F.band, jnp.einsum("sjb,s->jb", F.C, t))
     return _from_interior(F, xi, t)

@@ -100,6 +100,50 @@ def test_block_lu_solves_to_roundoff(n, periodic, m):
         assert np.max(np.abs(M @ z - rhs)) < 1e-10 * np.max(np.abs(rhs)) * max(1, cond / 1e3)
 
 
+@pytest.mark.parametrize("n, periodic, m, parts", [
+    (57, False, 1, 4), (42, True, 1, 3),
+    pytest.param(40, False, 0, 2, marks=pytest.mark.slow),
+    pytest.param(31, False, 0, 2, marks=pytest.mark.slow)])
+def test_partitioned_factorization_equals_the_scan_lu(n, periodic, m, parts):
+    """The accelerator factorization (interiors factored as one batched scan, separators by
+    their Schur complement) against the scan LU on the same thread-like Jacobian: solves and
+    transpose solves agree to round-off (a cond * eps bound), also where the last interior
+    is padded (57 = 4 x 13 + 6 - 1) and through the periodic/global border; and reverse-mode
+    differentiation of its solve is its transpose solve."""
+    grid = g.Grid(n, N_ETA, periodic=periodic)
+    b = 2 * N_ETA + 1
+    fn0 = thread_like_residual(grid, periodic)
+    if m == 0:
+        fn = lambda u, gl, args: (fn0(u, jnp.asarray([0.7]), args)[0] + 5.0 * u, jnp.zeros(0))
+        gl = jnp.zeros(0)
+    else:
+        fn = lambda u, gl, args: (fn0(u, gl, args)[0] + 5.0 * u, fn0(u, gl, args)[1])
+        gl = jnp.asarray([0.7])
+    u, _ = _random_point(n, b)
+    J = jax.jit(lambda u, gl: bd.assemble(fn, u, gl, periodic=periodic))(u, gl)
+    scan = jax.jit(lambda J: bd.factor(J, method="scan"))(J)
+    part = jax.jit(lambda J: bd.factor(J, method="partitioned", parts=parts))(J)
+    assert isinstance(part.band, bd._PartLU) and isinstance(scan.band, bd._BandLU)
+    cond = np.linalg.cond(np.asarray(jax.jit(bd.to_dense)(J)))
+    rng = np.random.default_rng(3)
+    r, rg = jnp.asarray(rng.standard_normal((n, b))), jnp.asarray(rng.standard_normal(m))
+    w = jnp.asarray(rng.standard_normal((n, b)))
+
+    @jax.jit
+    def solves(scan, part, r, rg, w):
+        flat = lambda xy: jnp.concatenate([xy[0].ravel(), xy[1]])
+        out = [flat(solver(F, r, rg)) for solver in (bd.solve, bd.solve_transpose)
+               for F in (scan, part)]
+        grad = jax.grad(lambda r: jnp.sum(w * bd.solve(part, r, rg)[0]))(r)
+        return out, grad, bd.solve_transpose(part, w, jnp.zeros_like(rg))[0]
+
+    (a, c, aT, cT), grad, ref = solves(scan, part, r, rg, w)
+    for x, y in ((a, c), (aT, cT)):
+        assert np.max(np.abs(x - y)) / np.max(np.abs(x)) < 1e3 * cond * np.finfo(float).eps
+    np.testing.assert_allclose(grad, ref, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(ref))))
+    assert bd.default_method() == ("scan" if jax.default_backend() == "cpu" else "partitioned")
+
+
 def test_colouring_separates_columns():
     for n in range(5, 23):
         for periodic in (False, True):

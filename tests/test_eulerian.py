@@ -347,3 +347,18 @@ def test_run_state_has_named_fields():
     A = np.asarray(eu.tensor(st.A))
     assert np.max(np.abs(np.linalg.det(A) - 1)) < 1e-3
     assert run.state(0).u_r.shape == (21, 7) and np.all(run.state(0).u_r == 0)
+
+
+@pytest.mark.slow
+def test_accelerator_factorization_runs_the_thread_to_the_same_states(monkeypatch):
+    """The partitioned factorization (the default on a GPU) through a whole run on CPU: the
+    same states as the scan LU to the Newton tolerance (measured 1e-13)."""
+    from jaxvisco import _banded
+
+    mat = jv.OldroydB(0.1, float("inf"), 0.79)
+    kw = dict(n_xi=61, n_eta=7, dt=0.1, t_end=2.0)
+    scan = eu.collapse(mat, **kw)
+    monkeypatch.setattr(_banded, "default_method", lambda: "partitioned")
+    part = eu.collapse(mat, **kw)
+    assert scan.status == part.status == "completed"
+    assert np.max(np.abs(scan.u - part.u)) < 1e-9
