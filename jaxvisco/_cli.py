@@ -252,6 +252,11 @@ FLAG = {"G": "--G", "lam": "--lam", "a": "--a", "L": "--L", "alpha": "--alpha", 
         "checkpoint_dt": "--checkpoint-dt", "polymer_field": "--polymer-field",
         "method": "--method", "model": "--model", "max_steps": "--max-steps",
         "energy_rtol": "--energy-rtol", "max_memory": "--max-memory"}
+# Method II keeps fixed steps by default: with --rtol 1e-4 its runs of the Fig. 3 scene fail
+# at t = 20 (before and after the step control of issue 13), the error test rejecting ever
+# smaller steps: the Milne estimate is not O(dt^3) on its algebraic pressure and the det F = 1
+# constraint (an index-3 system). Its defaults are those of before: dt 0.1 to t = 60.
+METHOD_DEFAULTS = {"mixed": {"rtol": None, "dt": 0.1, "t_end": 60.0}}
 # what a resumed run may change: when it stops and how it saves
 RESUME_MAY_CHANGE = ("t_end", "max_steps", "checkpoint_every", "checkpoint_steps",
                      "checkpoint_dt", "max_memory", "cache_dir", "no_compile_cache")
@@ -373,6 +378,10 @@ def _collapse(args) -> int:
                            f"later --t-end to continue it")
     else:
         out = Path(args.out)
+        given = getattr(args, "_given", set())
+        for k, v in METHOD_DEFAULTS.get(args.method, {}).items():
+            if k not in given:
+                setattr(args, k, v)
     method = args.method
     if method == "mixed" and args.polymer_field != "auto":
         raise CLIError("--polymer-field applies to --method eulerian only (method II carries "
@@ -587,7 +596,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="most accepted steps; a run that cannot reach --t-end is refused")
     c.add_argument("--rtol", type=_rtol, default=1e-4,
                    help="adaptive steps by local error control, --dt the first (Fig. 3 at "
-                        "1e-4: 214 steps to steady, h_min(60) 1.9e-4 off); off: fixed steps")
+                        "1e-4: 214 steps to steady, h_min(60) 1.9e-4 off); off: fixed steps "
+                        "(the default of --method mixed, with --dt 0.1 --t-end 60)")
     c.add_argument("--dt-max", type=positive, default=None,
                    help="largest step with --rtol (default 10)")
     c.add_argument("--steady-speed", type=positive, default=1e-5,

@@ -170,6 +170,7 @@ def test_cli_mixed_writes_the_outputs(tmp_path):
     assert rc == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["method"] == "mixed" and s["status"] == "completed" and s["Oh"] == 0.0
+    assert s["rtol"] is None and s["steps"] == 10  # method II's default: fixed steps
     assert s["unknowns_per_column"] == 5 * 7 - 2 and s["polymer_field"] == "map"
     header = (out / "history.csv").read_text().splitlines()[0].split(",")
     assert "mesh_jacobian_min" in header and header[0] == "t"
