@@ -110,7 +110,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
               hold: tuple[float, float] = (0.95, 2.0), newton_safety: float | None = 0.1,
               newton: dict | None = None, max_steps: int = 100_000,
               reuse_factors: bool = False, reuse_change: float | None = None,
-              on_step=None, previous=None) -> Run:
+              on_step=None, previous=None, error_weight=None) -> Run:
     """Integrate from ``t0`` to ``t_end`` (see the module docstring).
 
     Newton starts each step from the quadratic extrapolation through the last three accepted
@@ -150,6 +150,9 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     ``on_step(t, u, g, newton_iterations, factorizations, dt_next)`` is called after every
     accepted step (progress, checkpoints; ``dt_next`` is the step the run takes next, before
     the clip to ``t_end``).
+    ``error_weight`` (broadcastable to ``u``) weights the unknowns in the error estimate's
+    mean: 0 leaves out algebraic unknowns of a higher-index system, on which the Milne
+    estimate is not O(dt^3).
     ``previous = (u_prev, dt_prev)`` resumes a run mid-way: the first step is then BDF2 on
     the saved previous state instead of BDF1, so a resumed run repeats an uninterrupted one.
     """
@@ -218,7 +221,12 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
             # Milne device: for constant steps the BDF2 local error is
             # (2/9) / (1 + 2/9) = 2/11 of the corrector-predictor difference.
             scale = atol + rtol * jnp.abs(sol.u)
-            err = float(jnp.sqrt(jnp.mean((2 / 11 * (sol.u - pred) / scale) ** 2)))
+            e2 = (2 / 11 * (sol.u - pred) / scale) ** 2
+            if error_weight is None:
+                err = float(jnp.sqrt(jnp.mean(e2)))
+            else:
+                w = error_weight * jnp.ones_like(e2)
+                err = float(jnp.sqrt(jnp.sum(w * e2) / jnp.sum(w)))
             ok = err <= 1.0
         if not ok:
             rejected += 1

@@ -252,10 +252,9 @@ FLAG = {"G": "--G", "lam": "--lam", "a": "--a", "L": "--L", "alpha": "--alpha", 
         "checkpoint_dt": "--checkpoint-dt", "polymer_field": "--polymer-field",
         "method": "--method", "model": "--model", "max_steps": "--max-steps",
         "energy_rtol": "--energy-rtol", "max_memory": "--max-memory"}
-# Method II keeps fixed steps by default: with --rtol 1e-4 its runs of the Fig. 3 scene fail
-# at t = 20 (before and after the step control of issue 13), the error test rejecting ever
-# smaller steps: the Milne estimate is not O(dt^3) on its algebraic pressure and the det F = 1
-# constraint (an index-3 system). Its defaults are those of before: dt 0.1 to t = 60.
+# Method II keeps fixed steps by default (those of before: dt 0.1 to t = 60). Its adaptive
+# steps (the error estimate on positions only, MixedScene.error_weight) are measured on the
+# Fig. 3 scene alone (94 steps to t = 60, h_min 2e-6 from fixed steps): opt-in for now.
 METHOD_DEFAULTS = {"mixed": {"rtol": None, "dt": 0.1, "t_end": 60.0}}
 # what a resumed run may change: when it stops and how it saves
 RESUME_MAY_CHANGE = ("t_end", "max_steps", "checkpoint_every", "checkpoint_steps",

@@ -120,6 +120,17 @@ class MixedScene(eqx.Module, strict=True):
     def block(self) -> int:
         return 5 * self.grid.n_eta - 2
 
+    def error_weight(self) -> np.ndarray:
+        """Weights of the unknowns in the time-step error estimate: 1 on the positions
+        ``(r, Z)``, 0 on ``v`` and ``p``. Method II is an index-3 system (det F = 1 acts on
+        positions): the Milne estimate is O(dt^3) only on the differential unknowns, and
+        with ``v`` and ``p`` in the norm the error test rejects ever smaller steps (the
+        Fig. 3 scene at rtol 1e-4 failed at t = 20; positions only: 94 steps to t = 60)."""
+        ne = self.grid.n_eta
+        w = np.zeros((self.grid.n_xi, self.block))
+        w[:, :2 * ne] = 1.0
+        return w
+
     def split(self, u):
         """``(r, Z, v_r, v_z, p)``; ``p`` on the interior eta nodes."""
         ne = self.grid.n_eta
@@ -409,7 +420,7 @@ def collapse_mixed(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int =
                  snapshot_every=snapshot_every, newton=newton, reuse_factors=reuse_factors,
                  checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume,
                  progress=progress, events=singular, scene=scene,
-                 material=material, **run_options)
+                 material=material, error_weight=scene.error_weight(), **run_options)
 
 
 def collapse_mixed_fixed(material: AbstractMaterial, *, eps, n_xi: int, n_eta: int,

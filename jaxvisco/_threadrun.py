@@ -205,7 +205,7 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
           checkpoint_steps: int | None = None, checkpoint_dt: float | None = None,
           resume=None, history_file=None, max_steps: int = 100_000,
           handle_signals: bool = False, progress=None, events=(), scene=None,
-          material=None, integrator: dict | None = None) -> Collapse:
+          material=None, integrator: dict | None = None, error_weight=None) -> Collapse:
     """Integrate ``residual`` from ``u_init`` with :func:`jaxvisco._bdf.integrate` and keep
     everything a user needs of the run (see :func:`jaxvisco.collapse` for the options).
 
@@ -218,7 +218,8 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
     differs; only ``t_end`` and the output options may change. ``integrator`` holds further
     options of :func:`jaxvisco._bdf.integrate` (``hold``, ``newton_safety``,
     ``reuse_change``, ``grow``, ``shrink``: the step control's knobs, for studies of what
-    each buys). With ``handle_signals`` (the
+    each buys). ``error_weight`` (the shape of a state) weights the unknowns in the
+    time-step error estimate (a method's algebraic unknowns get 0). With ``handle_signals`` (the
     CLI) SIGINT and SIGTERM end the run after the current step with status ``interrupted``
     (a second SIGINT aborts at once); without it a ``KeyboardInterrupt`` still saves the
     checkpoint before it propagates.
@@ -404,7 +405,9 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
                              dt0=dt_first, dt_min=dt * 1e-3 if dt_min is None else dt_min,
                              dt_max=dt_max, rtol=rtol, atol=atol, events=predicates,
                              newton=newton, on_step=on_step, reuse_factors=reuse_factors,
-                             previous=previous, max_steps=max_steps, **(integrator or {}))
+                             previous=previous, max_steps=max_steps,
+                             error_weight=None if error_weight is None else
+                             jnp.asarray(error_weight), **(integrator or {}))
     except KeyboardInterrupt:
         save()
         raise

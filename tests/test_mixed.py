@@ -226,3 +226,21 @@ def test_inertial_collapse_ends_in_a_named_singular_map_with_history_kept():
     E = G["kinetic"] + G["elastic"] + G["surface"]
     # every kept step passed the energy test: no rise beyond 1e-3 E(0) per unit time
     assert np.all(np.diff(E) <= 1e-3 * E[0] * np.diff(G["t"]) * (1 + 1e-9))
+
+
+@pytest.mark.slow
+def test_adaptive_steps_weigh_only_the_positions():
+    """Method II with adaptive steps on the Fig. 3 scene (9 x 201, rtol 1e-4, to t = 60,
+    about 30 s): with only the positions in the error estimate (``error_weight``) it runs
+    through the collapse in far fewer steps than fixed dt = 0.1 and lands on the same
+    plateau; with every unknown weighted it fails at t ~ 20 (the error test rejects ever
+    smaller steps on the algebraic v and p of this index-3 system; measured, not rerun here)."""
+    mat = jv.OldroydB(0.0119, float("inf"), 0.79)
+    kw = dict(eps=0.05, n_xi=201, n_eta=9, t_end=60.0)
+    adaptive = jv.collapse_mixed(mat, dt=0.05, rtol=1e-4, **kw)
+    fixed = jv.collapse_mixed(mat, dt=0.1, **kw)
+    assert adaptive.status == fixed.status == "completed"
+    assert len(adaptive.history["t"]) < len(fixed.history["t"]) / 4
+    # rtol 1e-4 local errors accumulated through the collapse: method I's plateau is 1.9e-4
+    # off at this rtol (benchmarks/eulerian.py, part adaptive); allow 3 times that
+    assert abs(adaptive.history["h_min"][-1] - fixed.history["h_min"][-1]) < 6e-4
