@@ -160,6 +160,14 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         raise ValueError("need t_end > t0 and dt0 > 0")
     if not 0 < hold[0] <= 1 <= hold[1]:
         raise ValueError(f"hold must be (lo, hi) with 0 < lo <= 1 <= hi, got {hold}")
+    if newton_safety is not None and not newton_safety > 0:
+        raise ValueError(f"newton_safety must be positive (or None), got {newton_safety}")
+    if reuse_change is not None and not reuse_change >= 0:
+        raise ValueError(f"reuse_change must be >= 0, got {reuse_change}")
+    if error_weight is not None:
+        w = np.asarray(error_weight, float)
+        if not (np.all(np.isfinite(w)) and np.all(w >= 0) and np.any(w > 0)):
+            raise ValueError("error_weight must be finite, >= 0 and positive somewhere")
     dt_min = dt0 * 1e-6 if dt_min is None else dt_min
     dt_max = (t_end - t0) if dt_max is None else dt_max
     newton_kw = dict(newton or {})

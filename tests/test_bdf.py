@@ -200,3 +200,14 @@ def test_newton_tolerance_follows_the_error_tolerance():
                          - np.interp(1.5, tight.t, tight.u[:, 0, 0]))) < 0.2 * time_error
     np.testing.assert_allclose(tied.u[-1], tight.u[-1], atol=0.2 * time_error)
     assert tied.newton_iterations.sum() < 0.7 * tight.newton_iterations.sum()
+
+
+@pytest.mark.parametrize("bad, match", [({"hold": (1.2, 2.0)}, "hold"),
+                                        ({"newton_safety": 0.0}, "newton_safety"),
+                                        ({"reuse_change": -0.1}, "reuse_change"),
+                                        ({"error_weight": np.zeros((11, 6))}, "error_weight")])
+def test_step_control_options_are_checked_before_compiling(bad, match):
+    u0 = exact(0.0, height(0.0) * ETA, XI)
+    with pytest.raises(ValueError, match=match):
+        _bdf.integrate(diffusion_residual, u0, jnp.zeros(0), None, t0=0.0, t_end=1.0, dt0=0.1,
+                       rtol=1e-4, **bad)
