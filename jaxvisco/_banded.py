@@ -387,6 +387,14 @@ def _part_join(F: _PartLU, xI: Array, xS: Array) -> Array:
     return jnp.concatenate(pieces, axis=0)[:F.n]
 
 
+def _neighbours(xS: Array) -> Array:
+    """Separator values (P-1, 2b, k) -> each interior's (left; right) ones (P, 4b, k), zero
+    beyond the ends."""
+    zero = jnp.zeros((1,) + xS.shape[1:], xS.dtype)
+    return jnp.concatenate([jnp.concatenate([zero, xS], 0), jnp.concatenate([xS, zero], 0)],
+                           axis=1)
+
+
 def _part_solve(F: _PartLU, rhs: Array) -> Array:
     vec = rhs.ndim == 2
     r = rhs[..., None] if vec else rhs
@@ -398,9 +406,7 @@ def _part_solve(F: _PartLU, rhs: Array) -> Array:
     h = HALF * b
     yS = rS - Rz[:-1, h:] - Rz[1:, :h]
     xS = _band_solve(F.schur, yS)  # (P-1, 2b, k)
-    zero = jnp.zeros((1,) + xS.shape[1:], xS.dtype)
-    around = jnp.concatenate([jnp.concatenate([zero, xS], 0),
-                              jnp.concatenate([xS, zero], 0)], axis=1)  # (P, 4b, k)
+    around = _neighbours(xS)
     xI = z - jnp.einsum("pmbs,psk->pmbk", F.V, around)
     x = _part_join(F, xI, xS)
     return x[..., 0] if vec else x
@@ -416,9 +422,7 @@ def _part_solve_transpose(F: _PartLU, rhs: Array) -> Array:
     rI, rS = _part_split(F, r)
     Vr = jnp.einsum("pmbs,pmbk->psk", F.V, rI)  # (P, 4b, k)
     yS = _band_solve_transpose(F.schur, rS - Vr[:-1, h:] - Vr[1:, :h])
-    zero = jnp.zeros((1,) + yS.shape[1:], yS.dtype)
-    around = jnp.concatenate([jnp.concatenate([zero, yS], 0),
-                              jnp.concatenate([yS, zero], 0)], axis=1)  # (P, 4b, k)
+    around = _neighbours(yS)
     RTy = jnp.einsum("prcb,prk->pcbk", F.R, around)  # (P, 4, b, k)
     rI = rI.at[:, loc].add(-RTy)
     xI = jax.vmap(_band_solve_transpose)(F.inner, rI)

@@ -44,6 +44,12 @@ def bdf2_coefficients(dt, dt_prev, first):
     return a0, a1, a2
 
 
+def _controller(err, most):
+    """The step factor of the local error control, ``0.9 err^(-1/3)`` clipped to
+    ``[0.2, most]`` (BDF2's local error is O(dt^3))."""
+    return float(np.clip(0.9 * max(err, 1e-10) ** (-1 / 3), 0.2, most))
+
+
 def _step(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, newton_kw,
           factors=None, fresh=True, guess=None):
     """One BDF2 step. With ``factors`` (of an earlier step's Jacobian) Newton starts from
@@ -164,10 +170,12 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         raise ValueError(f"newton_safety must be positive (or None), got {newton_safety}")
     if reuse_change is not None and not reuse_change >= 0:
         raise ValueError(f"reuse_change must be >= 0, got {reuse_change}")
+    weight = None  # error_weight broadcast to u and normalised to sum 1
     if error_weight is not None:
-        w = np.asarray(error_weight, float)
+        w = np.broadcast_to(np.asarray(error_weight, float), np.shape(u0))
         if not (np.all(np.isfinite(w)) and np.all(w >= 0) and np.any(w > 0)):
             raise ValueError("error_weight must be finite, >= 0 and positive somewhere")
+        weight = jnp.asarray(w / w.sum())
     dt_min = dt0 * 1e-6 if dt_min is None else dt_min
     dt_max = (t_end - t0) if dt_max is None else dt_max
     newton_kw = dict(newton or {})
@@ -230,16 +238,12 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
             # (2/9) / (1 + 2/9) = 2/11 of the corrector-predictor difference.
             scale = atol + rtol * jnp.abs(sol.u)
             e2 = (2 / 11 * (sol.u - pred) / scale) ** 2
-            if error_weight is None:
-                err = float(jnp.sqrt(jnp.mean(e2)))
-            else:
-                w = error_weight * jnp.ones_like(e2)
-                err = float(jnp.sqrt(jnp.sum(w * e2) / jnp.sum(w)))
+            err = float(jnp.sqrt(jnp.mean(e2) if weight is None else jnp.sum(weight * e2)))
             ok = err <= 1.0
         if not ok:
             rejected += 1
             if converged:  # error test failed: the factors stay usable
-                factor = float(np.clip(0.9 * err ** (-1 / 3), 0.2, 0.9))
+                factor = _controller(err, 0.9)
             else:
                 fac_coef, factor = None, shrink
             dt *= factor
@@ -258,7 +262,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         nfs.append(int(sol.factorizations))
         dts.append(dt)
         if rtol is not None:
-            factor = float(np.clip(0.9 * max(err, 1e-10) ** (-1 / 3), 0.2, 2.0))
+            factor = _controller(err, 2.0)
             if not hold[0] <= factor < hold[1]:
                 dt *= factor
         else:

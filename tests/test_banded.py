@@ -71,11 +71,10 @@ def test_structured_jacobian_equals_dense(n, periodic):
     np.testing.assert_allclose(jnp.concatenate([R.ravel(), Rg]), ref, rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("n, periodic, m", [(11, False, 1), (13, False, 0), (12, True, 1),
-                                            (11, True, 0)])
-def test_block_lu_solves_to_roundoff(n, periodic, m):
+def _shifted_jacobian(n, periodic, m):
+    """The thread-like Jacobian shifted by 5 I (well conditioned for the LU tests), with
+    ``m`` (0 or 1) global unknowns, at a random point."""
     grid = g.Grid(n, N_ETA, periodic=periodic)
-    b = 2 * N_ETA + 1
     fn0 = thread_like_residual(grid, periodic)
     if m == 0:
         fn = lambda u, gl, args: (fn0(u, jnp.asarray([0.7]), args)[0] + 5.0 * u, jnp.zeros(0))
@@ -83,8 +82,15 @@ def test_block_lu_solves_to_roundoff(n, periodic, m):
     else:
         fn = lambda u, gl, args: (fn0(u, gl, args)[0] + 5.0 * u, fn0(u, gl, args)[1])
         gl = jnp.asarray([0.7])
-    u, _ = _random_point(n, b)
-    J = jax.jit(lambda u, gl: bd.assemble(fn, u, gl, periodic=periodic))(u, gl)
+    u, _ = _random_point(n, 2 * N_ETA + 1)
+    return jax.jit(lambda u, gl: bd.assemble(fn, u, gl, periodic=periodic))(u, gl)
+
+
+@pytest.mark.parametrize("n, periodic, m", [(11, False, 1), (13, False, 0), (12, True, 1),
+                                            (11, True, 0)])
+def test_block_lu_solves_to_roundoff(n, periodic, m):
+    J = _shifted_jacobian(n, periodic, m)
+    b = J.shape[1]
     F = jax.jit(bd.factor)(J)
     A = np.asarray(bd.to_dense(J))
     rng = np.random.default_rng(2)
@@ -110,17 +116,8 @@ def test_partitioned_factorization_equals_the_scan_lu(n, periodic, m, parts):
     transpose solves agree to round-off (a cond * eps bound), also where the last interior
     is padded (57 = 4 x 13 + 6 - 1) and through the periodic/global border; and reverse-mode
     differentiation of its solve is its transpose solve."""
-    grid = g.Grid(n, N_ETA, periodic=periodic)
-    b = 2 * N_ETA + 1
-    fn0 = thread_like_residual(grid, periodic)
-    if m == 0:
-        fn = lambda u, gl, args: (fn0(u, jnp.asarray([0.7]), args)[0] + 5.0 * u, jnp.zeros(0))
-        gl = jnp.zeros(0)
-    else:
-        fn = lambda u, gl, args: (fn0(u, gl, args)[0] + 5.0 * u, fn0(u, gl, args)[1])
-        gl = jnp.asarray([0.7])
-    u, _ = _random_point(n, b)
-    J = jax.jit(lambda u, gl: bd.assemble(fn, u, gl, periodic=periodic))(u, gl)
+    J = _shifted_jacobian(n, periodic, m)
+    b = J.shape[1]
     scan = jax.jit(lambda J: bd.factor(J, method="scan"))(J)
     part = jax.jit(lambda J: bd.factor(J, method="partitioned", parts=parts))(J)
     assert isinstance(part.band, bd._PartLU) and isinstance(scan.band, bd._BandLU)
