@@ -1,10 +1,12 @@
 """Eulerian thread benchmark (method I): cost per step at the paper's grids, and the Fig. 3
 scene to steady state against resolution.
 
-    python benchmarks/eulerian.py [--parts steps minimal adaptive fig3 scene convergence models
-                                          extremes]
+    python benchmarks/eulerian.py [--parts assembly steps minimal adaptive fig3 scene
+                                          convergence models extremes]
                                   [--out FILE]
 
+- assembly: one BDF step's Jacobian on the Fig. 3 scene at each grid, coloured (5 b JVPs of
+  the residual) against the chain rule on the local form, with the factor and a solve;
 - steps: compile time, wall time per step, Newton iterations per step for the Fig. 3 scene
   (Oldroyd-B, lam = inf, G = 0.0119, Oh = 0.79, eps = 0.05, dt = 0.05) at 11 x 301, 11 x 801
   and 22 x 1000 (a few steps each; peak memory after each);
@@ -13,7 +15,8 @@ scene to steady state against resolution.
   iterations, wall time and the time-step error of h_min(60) against dt -> 0;
 - fig3: the paper's 22 x 1000 Fig. 3 run to t = 100 with adaptive steps (rtol 1e-4), wall
   time with compilation, against the converged elastic equilibrium; fig3-fixed (not in the
-  default parts: 15 minutes) the same with the fixed dt = 0.05 of before;
+  default parts: 15 minutes) the same with the fixed dt = 0.05 of before; fig3-coloured the
+  adaptive run with the coloured assembly of before (the chain rule's gain in one run);
 - scene: the Fig. 3 scene to steady state (or t_end) at a ladder of resolutions; h_min(t)
   of each against the finest on common times, wall time, so that a user can pick the
   cheapest resolution within a tolerance;
@@ -76,6 +79,66 @@ def per_step(material, n_xi, n_eta, dt, n_steps):
             "status": run2.status, "peak_rss_gib": peak_gib()}
 
 
+def assembly(grids):
+    """The Jacobian of a BDF step on the Fig. 3 scene at rest-plus-perturbation: coloured
+    assembly (5 b JVPs of the residual, the method before) against the chain rule on the local
+    form, each jitted, best of 3 after compilation; with the scan LU factor and one solve for
+    scale, and the largest difference between the two Jacobians."""
+    import jax.numpy as jnp
+
+    from jaxvisco import _banded as bd
+
+    recs = []
+    for g in grids:
+        ne, nx = (int(v) for v in g.split("x"))
+        scene = eu.Scene(fig3(), n_xi=nx, n_eta=ne, eps=FIG3["eps"])
+        u = scene.initial_state()
+        u_dot = jnp.zeros_like(u)
+        z, c, mat = jnp.zeros((0,)), 30.0, fig3()  # c = a0/dt of BDF2 at dt = 0.05
+        res, jac = eu.make_residual(scene), eu.make_jacobian(scene)
+        F = lambda v, g, a: res(u_dot + c * (v - u), v, g, 0.0, a)
+        coloured = jax.jit(lambda u, m: bd.assemble(F, u, z, m))
+        chain = jax.jit(lambda u, m: jac(u_dot, u, z, 0.0, m, c))
+        fac = jax.jit(bd.factor)
+        rec = {"grid": g, "unknowns_per_column": scene.block}
+        for name, f, arg in (("coloured", coloured, (u, mat)), ("chain", chain, (u, mat))):
+            t0 = time.perf_counter()
+            J = jax.block_until_ready(f(*arg))
+            rec[f"{name}_compile_s"] = time.perf_counter() - t0
+            best = float("inf")
+            for _ in range(3):
+                t0 = time.perf_counter()
+                J = jax.block_until_ready(f(*arg))
+                best = min(best, time.perf_counter() - t0)
+            rec[f"{name}_s"] = best
+            rec[f"_{name}"] = J
+        Jc, Jr = rec.pop("_coloured"), rec.pop("_chain")
+        rec["max_relative_difference"] = float(jnp.max(jnp.abs(Jc.bands - Jr.bands))
+                                               / jnp.max(jnp.abs(Jc.bands)))
+        del Jc
+        F_ = jax.block_until_ready(fac(Jr))
+        best = float("inf")
+        for _ in range(3):
+            t0 = time.perf_counter()
+            F_ = jax.block_until_ready(fac(Jr))
+            best = min(best, time.perf_counter() - t0)
+        rec["factor_s"] = best
+        sol = jax.jit(lambda F_, r: bd.solve(F_, r, z)[0])
+        jax.block_until_ready(sol(F_, u))
+        t0 = time.perf_counter()
+        jax.block_until_ready(sol(F_, u))
+        rec["solve_s"] = time.perf_counter() - t0
+        rec["speedup"] = rec["coloured_s"] / rec["chain_s"]
+        rec["peak_rss_gib"] = peak_gib()
+        del Jr, F_
+        recs.append(rec)
+        print(f"assembly {g:>8} (b = {scene.block}): coloured {rec['coloured_s']:.3f} s, chain "
+              f"{rec['chain_s']:.3f} s ({rec['speedup']:.1f}x), factor {rec['factor_s']:.3f} s, "
+              f"solve {rec['solve_s']*1e3:.0f} ms, difference {rec['max_relative_difference']:.1e}",
+              flush=True)
+    return recs
+
+
 # The step control's changes of issue 13, switched on one at a time (each row keeps the
 # ones above it): integrator options of jaxvisco._bdf.integrate
 ADAPTIVE_STAGES = (
@@ -130,22 +193,25 @@ def adaptive(n_xi=201, n_eta=9, rtols=(1e-4, 1e-5)):
             "h_min_60_fixed": {str(k): v for k, v in refs.items()}, "runs": rows}
 
 
-def fig3_paper(n_xi=1000, n_eta=22, t_end=100.0, rtol=1e-4):
+def fig3_paper(n_xi=1000, n_eta=22, t_end=100.0, rtol=1e-4, assembly="chain"):
     """The paper's Fig. 3 run (22 x 1000) to t = 100 with adaptive steps (or, rtol None, the
     fixed dt = 0.05 of before), from a cold start (compilation included), and its plateau
-    against the converged elastic equilibrium."""
+    against the converged elastic equilibrium; ``assembly="colouring"`` builds the Jacobian
+    as before the chain rule."""
     jax.clear_caches()
     t0 = time.perf_counter()
     run = eu.collapse(fig3(), eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, dt=0.05, t_end=t_end,
-                      rtol=rtol)
+                      rtol=rtol, assembly=assembly)
     wall = time.perf_counter() - t0
-    rec = {"grid": f"{n_eta}x{n_xi}", "rtol": rtol, **_summary(run, wall),
+    rec = {"grid": f"{n_eta}x{n_xi}", "rtol": rtol, "assembly": assembly,
+           **_summary(run, wall),
            "newton_iterations": int(np.sum(run.history["newton_iterations"][1:])),
            "h_min_60": _h_at(run, [60.0])[0], "peak_rss_gib": peak_gib()}
     eq = jv.elastic_equilibrium(FIG3["G"], n_xi=1001, n_eta=11).at(FIG3["G"])
     rec["h_min_difference_to_equilibrium"] = rec["h_min_final"] - float(np.min(eq.h))
-    print(f"fig3 {rec['grid']} rtol {rtol} to t = {t_end:g}: {rec['status']}, {rec['steps']} "
-          f"steps, {rec['factorizations']} factorizations, {rec['newton_iterations']} Newton, "
+    print(f"fig3 {rec['grid']} rtol {rtol} ({assembly}) to t = {t_end:g}: {rec['status']}, "
+          f"{rec['steps']} steps, {rec['factorizations']} factorizations, "
+          f"{rec['newton_iterations']} Newton, "
           f"{wall:.0f} s with compilation, h_min {rec['h_min_final']:.6f} "
           f"({rec['h_min_difference_to_equilibrium']:+.1e} from the equilibrium), peak "
           f"{rec['peak_rss_gib']:.1f} GiB", flush=True)
@@ -154,7 +220,8 @@ def fig3_paper(n_xi=1000, n_eta=22, t_end=100.0, rtol=1e-4):
 
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("--parts", nargs="+", default=["steps", "minimal", "adaptive", "fig3",
+    p.add_argument("--parts", nargs="+", default=["assembly", "steps", "minimal", "adaptive",
+                                                  "fig3", "fig3-coloured",
                                                   "scene", "convergence", "models", "extremes"])
     p.add_argument("--grids", nargs="+", default=["11x301", "11x801", "22x1000"])
     p.add_argument("--ladder", nargs="+",
@@ -181,6 +248,9 @@ def main():
                   f"{rec['newton_per_step']:.1f}/step, factorizations "
                   f"{rec['factorizations_per_step']:.2f}/step, peak {rec['peak_rss_gib']:.1f} GiB",
                   flush=True)
+
+    if "assembly" in args.parts:
+        out["assembly"] = assembly(args.grids)
 
     if "minimal" in args.parts:
         a = per_step(jv.Newtonian(FIG3["Oh"]), 101, 9, 0.1, 10)
@@ -235,6 +305,8 @@ def main():
         out["adaptive"] = adaptive()
     if "fig3" in args.parts:
         out["fig3_paper"] = fig3_paper()
+    if "fig3-coloured" in args.parts:
+        out["fig3_paper_coloured"] = fig3_paper(assembly="colouring")
     if "fig3-fixed" in args.parts:
         out["fig3_paper_fixed_dt"] = fig3_paper(rtol=None)
     if "convergence" in args.parts:

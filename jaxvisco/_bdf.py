@@ -8,7 +8,9 @@ column structure of :mod:`jaxvisco._banded` (``g`` are algebraic global unknowns
     a0 = (1 + 2w)/(1 + w),  a1 = -(1 + w),  a2 = w^2/(1 + w),
 
 which is exact for quadratics in t on any step sequence; the first step is BDF1
-(``a0 = 1, a1 = -1, a2 = 0``). Each step is one :func:`newton_solve`.
+(``a0 = 1, a1 = -1, a2 = 0``). Each step is one :func:`newton_solve`. A residual with a
+``jacobian(u_dot, u, g, t, args, c)`` attribute (not None) that returns the banded
+``dR/du + c dR/du_dot`` is assembled by it (``c = a0/dt``) instead of by colouring.
 
 :func:`integrate` is the run driver (host loop over jitted steps): a step whose Newton solve
 fails is rejected and retried with ``dt * shrink`` down to ``dt_min``; with ``rtol`` set, the
@@ -63,13 +65,22 @@ def _step(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, newton_
         u_dot = (a0 * un + a1 * u + a2 * u_prev) / dt
         return residual(u_dot, un, gn, t1, args)
 
+    jac = None
+    if getattr(residual, "jacobian", None) is not None:
+        def jac(un, gn, args):
+            u_dot = (a0 * un + a1 * u + a2 * u_prev) / dt
+            return residual.jacobian(u_dot, un, gn, t1, args, a0 / dt)
+
     if guess is None:
         w = dt / jnp.where(first, dt, dt_prev)
         guess = jnp.where(first, u, u + w * (u - u_prev))
     if factors is None:
-        return newton_solve(F, guess, g, args, periodic=periodic, **newton_kw), guess
-    fac = jax.lax.cond(fresh, lambda: _factor_at(F, guess, g, args, periodic), lambda: factors)
-    sol = newton_solve(F, guess, g, args, periodic=periodic, factors=fac, **newton_kw)
+        return newton_solve(F, guess, g, args, periodic=periodic, jacobian=jac,
+                            **newton_kw), guess
+    fac = jax.lax.cond(fresh, lambda: _factor_at(F, guess, g, args, periodic, jac),
+                       lambda: factors)
+    sol = newton_solve(F, guess, g, args, periodic=periodic, factors=fac, jacobian=jac,
+                       **newton_kw)
     sol = eqx.tree_at(lambda s: s.factorizations, sol,
                       sol.factorizations + jnp.asarray(fresh, jnp.int32))
     return sol, guess

@@ -23,6 +23,9 @@ Contract:
   node, with ``u_r / r -> d_r u_r`` on the axis; with ``lam = inf`` the relaxation term is not
   built at all.
 - Initial state: ``h = 1 - eps cos(xi/2)`` (eq. h0), fluid at rest, ``A = I``.
+- The residual is written in local form (:mod:`jaxvisco._local`): the fields and their
+  FD4/Chebyshev derivatives as linear features, then a nodewise function of them, so that
+  Newton's Jacobian comes by the chain rule (:func:`make_jacobian`).
 """
 
 import math
@@ -34,11 +37,11 @@ import numpy as np
 
 from . import _bdf
 from . import _grid as gr
+from . import _local as lc
 from ._axisym import (
     Thread,
     components,
     deformation_conformation,
-    field_derivatives,
     graph_curvature,
     graph_gradient,
     interior_matrices,
@@ -188,18 +191,53 @@ def _label_conformation(R, Rx, Re, Zx, Ze, h, hx, eta, *, upper):
 _PAR_A = ("even", "odd", "even", "even")
 
 
-def make_residual(scene: Scene):
-    """``residual(u_dot, u, g, t, material)`` of the scene for :func:`jaxvisco._bdf.integrate`
-    (see the module docstring); no global unknowns."""
+def make_local(scene: Scene):
+    """The scene's residual in local form (:mod:`jaxvisco._local`): ``(features, local,
+    row_nodes)`` with ``local(phi, t, material) -> R`` nodewise in the features ``phi``."""
     grid = scene.grid
     nx, ne = grid.n_xi, grid.n_eta
     # numpy constants: the residual may be built inside a trace and cached (no tracers kept)
     eta = np.asarray(grid.eta)
     Dp, Ep = interior_matrices(ne)
+    D1, D2 = gr.chebyshev_matrices(ne)
     end = np.zeros(nx, bool)
     end[[0, -1]] = True
     I = slice(1, ne - 1)
+    S = ne - 1
+    interior = tuple(range(1, ne - 1))
     polymer, solvent, labels = scene.polymer, scene.solvent, scene.labels
+    block = lambda start: tuple(range(start, start + ne))
+
+    def derivatives(name, cols, par):
+        """A field and its first and second xi/eta derivatives (as
+        :func:`jaxvisco._axisym.field_derivatives`)."""
+        F = lambda sfx, **kw: lc.Feature(name + sfx, cols, parity=par, **kw)
+        return [F(""), F("_x", xi=1), F("_e", eta=D1), F("_xx", xi=2), F("_xe", xi=1, eta=D1),
+                F("_ee", eta=D2)]
+
+    P0 = 3 * ne - 1
+    feats = (derivatives("ur", block(0), "even") + derivatives("uz", block(ne), "odd")
+             + [lc.Feature("ur_t", block(0), rate=True), lc.Feature("uz_t", block(ne), rate=True)])
+    pc = tuple(range(2 * ne, 3 * ne - 2))
+    feats += [lc.Feature("p", pc, nodes=interior), lc.Feature("p_x", pc, xi=1, nodes=interior),
+              lc.Feature("p_e", pc, eta=Dp, nodes=interior),
+              lc.Feature("p_s", pc, eta=Ep[S:S + 1], nodes=(S,))]
+    hc = (3 * ne - 2,)
+    feats += [lc.Feature("h", hc, column=True), lc.Feature("h_x", hc, xi=1, column=True),
+              lc.Feature("h_xx", hc, xi=2, column=True),
+              lc.Feature("h_t", hc, rate=True, column=True)]
+    if labels:
+        for c, (f, par) in enumerate((("R", "even"), ("Z", "odd"))):
+            feats += derivatives(f, block(P0 + c * ne), par)
+            feats.append(lc.Feature(f + "_t", block(P0 + c * ne), rate=True))
+    elif polymer:
+        for c in range(4):
+            cols = block(P0 + c * ne)
+            feats += [lc.Feature(f"A{c}", cols), lc.Feature(f"A{c}_x", cols, xi=1,
+                                                           parity=_PAR_A[c]),
+                      lc.Feature(f"A{c}_e", cols, eta=D1), lc.Feature(f"A{c}_t", cols, rate=True)]
+    row_nodes = np.concatenate([np.arange(ne), np.arange(ne), np.arange(1, ne - 1), [S]]
+                               + [np.arange(ne)] * scene.n_polymer)
 
     def stress(q, k, material):
         """Total stress (rr, rz, zz, tt) at a node from local values
@@ -218,12 +256,11 @@ def make_residual(scene: Scene):
             T = T + material.stress(tensor(q[8:12]))
         return components(T)
 
-    def residual(u_dot, u, g, t, material):
-        ur, uz, p, h, A = scene.split(u)  # A: the conformation tensor or the labels
-        urt, uzt, _, ht, At = scene.split(u_dot)
+    def local(d, t, material):
+        ur, uz, p, h = d["ur"], d["uz"], d["p"], d["h"]
+        urt, uzt, ht = d["ur_t"], d["uz_t"], d["h_t"]
+        hx, hxx = d["h_x"], d["h_xx"]
         hb = h[:, None]
-        hx = gr.d_xi(h, grid, parity="even")
-        hxx = gr.d2_xi(h, grid, parity="even")
         hxb, htb = hx[:, None], ht[:, None]
         s = eta[None, :] * hxb / hb
 
@@ -235,27 +272,23 @@ def make_residual(scene: Scene):
             mesh, sv = x(eta[None, :] * htb / hb), x(s)
             return f_t - mesh * f_e + x(ur) * f_e / x(hb) + x(uz) * (f_x - sv * f_e)
 
-        fields = [("ur", ur, "even"), ("uz", uz, "odd")]
-        if labels:
-            fields += [("R", A[..., 0], "even"), ("Z", A[..., 1], "odd")]
-        d = field_derivatives(fields, grid)
-        p_x, p_e = gr.d_xi(p, grid, parity="even"), p @ Dp.T
-
         # ---- momentum and continuity at interior nodes
         bc = lambda a: jnp.broadcast_to(a, (nx, ne))[:, I]
         cols = [bc(d["ur"]), bc(d["ur_x"]), bc(d["ur_e"]), bc(d["uz_x"]), bc(d["uz_e"]), p,
                 bc(hb), bc(hxb)]
         cols_x = [bc(d["ur_x"]), bc(d["ur_xx"]), bc(d["ur_xe"]), bc(d["uz_xx"]),
-                  bc(d["uz_xe"]), p_x, bc(hxb), bc(hxx[:, None])]
+                  bc(d["uz_xe"]), d["p_x"], bc(hxb), bc(hxx[:, None])]
         cols_e = [bc(d["ur_e"]), bc(d["ur_xe"]), bc(d["ur_ee"]), bc(d["uz_xe"]),
-                  bc(d["uz_ee"]), p_e, jnp.zeros_like(p), jnp.zeros_like(p)]
+                  bc(d["uz_ee"]), d["p_e"], jnp.zeros_like(p), jnp.zeros_like(p)]
         if labels:
             cols += [bc(d[k]) for k in ("R", "R_x", "R_e", "Z_x", "Z_e")]
             cols_x += [bc(d[k]) for k in ("R_x", "R_xx", "R_xe", "Z_xx", "Z_xe")]
             cols_e += [bc(d[k]) for k in ("R_e", "R_xe", "R_ee", "Z_xe", "Z_ee")]
         elif polymer:
-            A_x = jnp.stack([gr.d_xi(A[..., c], grid, parity=_PAR_A[c]) for c in range(4)], -1)
-            A_e = gr.d_eta(A, grid)
+            A = jnp.stack([d[f"A{c}"] for c in range(4)], -1)
+            A_x = jnp.stack([d[f"A{c}_x"] for c in range(4)], -1)
+            A_e = jnp.stack([d[f"A{c}_e"] for c in range(4)], -1)
+            At = jnp.stack([d[f"A{c}_t"] for c in range(4)], -1)
             cols += [A[:, I, c] for c in range(4)]
             cols_x += [A_x[:, I, c] for c in range(4)]
             cols_e += [A_e[:, I, c] for c in range(4)]
@@ -279,14 +312,12 @@ def make_residual(scene: Scene):
                 - sI * d["uz_e"][:, I])
 
         # ---- surface: stress balance with kappa (eq. kappa) and the kinematic condition
-        S = ne - 1
-        p_s = p @ Ep[S]
         if labels:
             poly_s = [d[k][:, S] for k in ("R", "R_x", "R_e", "Z_x", "Z_e")]
         else:
             poly_s = [A[:, S, c] for c in range(4)] if polymer else []
         qs = jnp.stack([d["ur"][:, S], d["ur_x"][:, S], d["ur_e"][:, S], d["uz_x"][:, S],
-                        d["uz_e"][:, S], p_s, h, hx] + poly_s, -1)
+                        d["uz_e"][:, S], d["p_s"][:, 0], h, hx] + poly_s, -1)
         Ts = jax.vmap(st)(qs, jnp.ones((nx, 1)))
         nvec, tvec, kappa = surface_frame(h, hx, hxx, 1.0, 0.0)
         normal, tangential = traction_balance(Ts[:, 0], Ts[:, 1], Ts[:, 1], Ts[:, 2], nvec,
@@ -300,8 +331,8 @@ def make_residual(scene: Scene):
 
         # ---- labels at every node: DX/Dt = 0 (on the surface the advection is tangential)
         if labels:
-            parts.append(jnp.concatenate([material_rate(At[..., c], d[f + "_x"], d[f + "_e"])
-                                          for c, f in ((0, "R"), (1, "Z"))], axis=1))
+            parts.append(jnp.concatenate([material_rate(d[f + "_t"], d[f + "_x"], d[f + "_e"])
+                                          for f in ("R", "Z")], axis=1))
         # ---- conformation tensor at every node (axis limit for u_r/r)
         elif polymer:
             L = jax.vmap(jax.vmap(graph_gradient))(
@@ -315,9 +346,36 @@ def make_residual(scene: Scene):
                 rate = rate + material.relaxation_rate(At3)
             R_A = material_rate(At, A_x, A_e) - components(rate)
             parts.append(R_A.transpose(0, 2, 1).reshape(nx, -1))
-        return jnp.concatenate(parts, axis=1), jnp.zeros((0,), u.dtype)
+        return jnp.concatenate(parts, axis=1)
+
+    return feats, local, row_nodes
+
+
+def make_residual(scene: Scene):
+    """``residual(u_dot, u, g, t, material)`` of the scene for :func:`jaxvisco._bdf.integrate`
+    (see the module docstring): the local form of :func:`make_local` evaluated on the state;
+    no global unknowns."""
+    feats, local, _ = make_local(scene)
+    grid = scene.grid
+
+    def residual(u_dot, u, g, t, material):
+        R = local(lc.evaluate(feats, u_dot, u, grid), t, material)
+        return R, jnp.zeros((0,), u.dtype)
 
     return residual
+
+
+def make_jacobian(scene: Scene):
+    """``jacobian(u_dot, u, g, t, material, c)``: the block-banded ``dR/du + c dR/du_dot`` of
+    :func:`make_residual` by the chain rule on its local form (:func:`jaxvisco._local.assemble`)."""
+    feats, local, row_nodes = make_local(scene)
+    grid = scene.grid
+
+    def jacobian(u_dot, u, g, t, material, c):
+        return lc.assemble(feats, lambda phi: local(phi, t, material), row_nodes, u_dot, u,
+                           grid, c)
+
+    return jacobian
 
 
 def linearise(scene: Scene, u, material):
@@ -403,10 +461,19 @@ def thread_state(scene: Scene, u) -> ThreadState:
                        labels=P if scene.labels else None, r=h[:, None] * ETA, z=XI)
 
 
-def Residual(scene: Scene) -> SceneResidual:
+ASSEMBLIES = ("chain", "colouring")
+
+
+def Residual(scene: Scene, *, assembly: str = "chain") -> SceneResidual:
     """The residual of a scene (see :func:`make_residual`) as a hashable callable, equal for
-    scenes of equal :meth:`Scene.structure`."""
-    return SceneResidual(scene, make_residual)
+    scenes of equal :meth:`Scene.structure`. ``assembly`` picks how Newton gets its banded
+    Jacobian: ``"chain"`` by the chain rule on the local form (:func:`make_jacobian`; 5.9x
+    faster than colouring at 11 x 301 and 7.5x at 22 x 1000, ``benchmarks/eulerian.py``, part
+    ``assembly``), ``"colouring"`` by ``5 b`` JVPs of the whole residual
+    (:func:`jaxvisco._banded.assemble`). Both are exact; they agree to round-off."""
+    if assembly not in ASSEMBLIES:
+        raise ValueError(f"assembly must be one of {ASSEMBLIES}, got {assembly!r}")
+    return SceneResidual(scene, make_residual, make_jacobian if assembly == "chain" else None)
 
 
 @eqx.filter_jit
@@ -421,7 +488,7 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
              steady_speed: float = 1e-6, snapshot_every: int = 50, newton: dict | None = None,
              reuse_factors: bool = True, checkpoint=None, checkpoint_every: float = 30.0,
              resume=None, progress=None, polymer_field: str = "auto",
-             **run_options) -> Collapse:
+             assembly: str = "chain", **run_options) -> Collapse:
     """Run the thread scene from rest (eq. h0) with ``material`` (``eta_s`` is Oh).
 
     BDF2 with step ``dt`` (halved on Newton failure down to ``dt_min``, grown back after).
@@ -454,7 +521,8 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
     ``history_file``, ``steady_window``, ``integrator``, ``energy_rtol``, ``max_steps``,
     ``handle_signals``. ``polymer_field`` chooses labels
     or the conformation tensor for an elastic polymer (see :class:`Scene`; default: labels
-    wherever they apply).
+    wherever they apply). ``assembly`` chooses how the Jacobian is built (see
+    :func:`Residual`).
     """
     ensure_x64()
     for name, v in (("dt", dt), ("t_end", t_end), ("h_break", h_break), ("atol", atol),
@@ -463,7 +531,7 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
             check(name, v, lower=0.0, lower_open=True)
     scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=eps, polymer_field=polymer_field)
     structure = scene.structure()
-    return drive(Residual(scene), scene.initial_state(), material,
+    return drive(Residual(scene, assembly=assembly), scene.initial_state(), material,
                  diagnostics=lambda u, m: _diagnostics(structure, u, m),
                  describe=lambda u, hist: _diagnosis(scene, u, material, hist),
                  block=scene.block, dt=dt, t_end=t_end, dt_min=dt_min, dt_max=dt_max,

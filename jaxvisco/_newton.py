@@ -54,16 +54,18 @@ def _rms(a, b):
     return jnp.sqrt((jnp.sum(a**2) + jnp.sum(b**2)) / n)
 
 
-def _factor_at(fn, u, g, args, periodic):
+def _factor_at(fn, u, g, args, periodic, jacobian=None):
+    if jacobian is not None:
+        return bd.factor(jacobian(u, g, args))
     return bd.factor(bd.assemble(fn, u, g, args, periodic=periodic))
 
 
 def _iterate(fn, u0, g0, args, periodic, rtol, atol, ftol, max_steps, chord, contraction,
-             max_halvings, factors):
+             max_halvings, factors, jacobian):
     F0 = fn(u0, g0, args)
     f0 = _rms(*F0)
     have = factors is not None
-    fac0 = factors if have else _factor_at(fn, u0, g0, args, periodic)
+    fac0 = factors if have else _factor_at(fn, u0, g0, args, periodic, jacobian)
     hist0 = jnp.full((max_steps,), jnp.nan, u0.dtype)
 
     def cond(s):
@@ -106,7 +108,7 @@ def _iterate(fn, u0, g0, args, periodic, rtol, atol, ftol, max_steps, chord, con
         code1 = jnp.where(converged, SUCCESS, jnp.where(~ok, DIVERGED,
                                                         jnp.where(failed, LINESEARCH, code)))
         refactor = ~converged & ~failed & ((not chord) | (f1 > contraction * fnorm))
-        fac1 = jax.lax.cond(refactor, lambda: _factor_at(fn, u1, g1, args, periodic),
+        fac1 = jax.lax.cond(refactor, lambda: _factor_at(fn, u1, g1, args, periodic, jacobian),
                             lambda: fac)
         hist = hist.at[k].set(f1)
         return (k + 1, u1, g1, R1, f1, fac1, nfac + refactor.astype(jnp.int32),
@@ -122,8 +124,13 @@ def newton_solve(fn, u0: Array, g0: Array, args=None, *, periodic: bool = False,
                  rtol: float = 1e-10, atol: float = 1e-12, ftol: float = 1e-9,
                  max_steps: int = 30, chord: bool = False, contraction: float = 0.3,
                  max_halvings: int = 8, factors: bd.Factorization | None = None,
-                 throw: bool = False, implicit: bool = True) -> NewtonSolution:
+                 throw: bool = False, implicit: bool = True,
+                 jacobian=None) -> NewtonSolution:
     """Solve ``fn(u, g, args) = 0`` (see the module docstring for the options).
+
+    ``jacobian(u, g, args)``, if given, returns the :class:`jaxvisco._banded.BandedJacobian` of
+    ``fn`` (for instance by the chain rule, :func:`jaxvisco._local.assemble`) in place of the
+    coloured assembly.
 
     ``implicit=False`` skips the implicit-function step (and its extra factorization): the
     solution then carries no derivative with respect to ``args``."""
@@ -131,25 +138,25 @@ def newton_solve(fn, u0: Array, g0: Array, args=None, *, periodic: bool = False,
     u_s, g_s, code, k, nfac, hist, fac = _iterate(
         fn, jax.lax.stop_gradient(u0), jax.lax.stop_gradient(g0), frozen_args, periodic,
         rtol, atol, ftol, max_steps, chord, contraction, max_halvings,
-        None if factors is None else jax.lax.stop_gradient(factors))
+        None if factors is None else jax.lax.stop_gradient(factors), jacobian)
     if throw:
         code = eqx.error_if(code, code != SUCCESS,
                             "Newton's method failed: diverged, stalled or out of iterations "
                             "(see jaxvisco._newton.RESULTS for the result code)")
     if implicit:
-        u, g = _implicit_step(fn, u_s, g_s, args, periodic)
+        u, g = _implicit_step(fn, u_s, g_s, args, periodic, jacobian)
     else:
         u, g = u_s, g_s
     return NewtonSolution(u=u, g=g, result=code, iterations=k, factorizations=nfac,
                           history=hist, factors=fac)
 
 
-def _implicit_step(fn, u_s, g_s, args, periodic):
+def _implicit_step(fn, u_s, g_s, args, periodic, jacobian=None):
     """``x* - J^{-1} F(x*, args)`` with x* and J constant: value x*, derivative by the IFT."""
     # Fresh factors at the solution: the iteration's last factors belong to an earlier
     # iterate (and are stale in chord mode), which would make the derivative inexact.
     u_s, g_s = jax.lax.stop_gradient((u_s, g_s))
-    fac = jax.lax.stop_gradient(_factor_at(fn, u_s, g_s, args, periodic))
+    fac = jax.lax.stop_gradient(_factor_at(fn, u_s, g_s, args, periodic, jacobian))
     R = fn(u_s, g_s, args)
     # The solve is linear in R with constant factors: forward mode differentiates it
     # directly, reverse mode transposes the same triangular solves on the same factors.

@@ -36,20 +36,31 @@ HISTORY = ("t", "h_min", "h_neck", "h_bulge", "volume", "kinetic", "elastic", "s
 
 
 class SceneResidual(eqx.Module, strict=True):
-    """A method's residual ``build(scene)(u_dot, u, g, t, args)`` as a hashable callable,
+    """A method's residual ``build(scene)(u_dot, u, g, t, args)`` as a hashable callable (with
+    its banded Jacobian ``build_jacobian(scene)``, if the method has one),
     equal for scenes of equal structure (eps set to 0, see
     :func:`jaxvisco._axisym.scene_structure`): JAX's compile cache then serves every run of
     that structure, whatever the parameter values and eps."""
 
     scene: eqx.Module = eqx.field(static=True)
     build: object = eqx.field(static=True)
+    build_jacobian: object = eqx.field(static=True)
 
-    def __init__(self, scene, build):
+    def __init__(self, scene, build, build_jacobian=None):
         self.scene = scene.structure()
         self.build = build
+        self.build_jacobian = build_jacobian
 
     def __call__(self, u_dot, u, g, t, args):
         return self.build(self.scene)(u_dot, u, g, t, args)
+
+    @property
+    def jacobian(self):
+        """``jacobian(u_dot, u, g, t, args, c) -> dR/du + c dR/du_dot`` (banded) when the
+        method supplies one (see :mod:`jaxvisco._bdf`), else None."""
+        if self.build_jacobian is None:
+            return None
+        return self.build_jacobian(self.scene)
 
 
 class Collapse(eqx.Module, strict=True):
