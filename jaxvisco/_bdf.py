@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._banded import placeholder
-from ._newton import SUCCESS, _factor_at, newton_solve
+from ._newton import SUCCESS, newton_solve
 from ._status import RunStatus
 
 
@@ -77,12 +77,8 @@ def _step(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, newton_
     if factors is None:
         return newton_solve(F, guess, g, args, periodic=periodic, jacobian=jac,
                             **newton_kw), guess
-    fac = jax.lax.cond(fresh, lambda: _factor_at(F, guess, g, args, periodic, jac),
-                       lambda: factors)
-    sol = newton_solve(F, guess, g, args, periodic=periodic, factors=fac, jacobian=jac,
-                       **newton_kw)
-    sol = eqx.tree_at(lambda s: s.factorizations, sol,
-                      sol.factorizations + jnp.asarray(fresh, jnp.int32))
+    sol = newton_solve(F, guess, g, args, periodic=periodic, factors=factors, fresh=fresh,
+                       jacobian=jac, **newton_kw)
     return sol, guess
 
 

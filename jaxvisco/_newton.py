@@ -61,7 +61,7 @@ def _factor_at(fn, u, g, args, periodic, jacobian=None):
 
 
 def _iterate(fn, u0, g0, args, periodic, rtol, atol, ftol, max_steps, chord, contraction,
-             max_halvings, factors, jacobian):
+             max_halvings, factors, jacobian, fresh):
     F0 = fn(u0, g0, args)
     f0 = _rms(*F0)
     have = factors is not None
@@ -69,11 +69,16 @@ def _iterate(fn, u0, g0, args, periodic, rtol, atol, ftol, max_steps, chord, con
     hist0 = jnp.full((max_steps,), jnp.nan, u0.dtype)
 
     def cond(s):
-        k, _, _, _, _, _, _, done, _, _ = s
+        k, _, _, _, _, _, _, done, _, _, _ = s
         return (k < max_steps) & ~done
 
     def body(s):
-        k, u, g, R, fnorm, fac, nfac, done, code, hist = s
+        k, u, g, R, fnorm, fac, nfac, done, code, hist, need = s
+        # the only place the loop factors (a refactorization decided by the last iteration,
+        # or a fresh start): one copy of the assembly in the compiled step
+        fac = jax.lax.cond(need, lambda: _factor_at(fn, u, g, args, periodic, jacobian),
+                           lambda: fac)
+        nfac = nfac + need.astype(jnp.int32)
         dx, dy = bd.solve(fac, -R[0], -R[1])
         finite = jnp.all(jnp.isfinite(dx)) & jnp.all(jnp.isfinite(dy))
 
@@ -108,15 +113,15 @@ def _iterate(fn, u0, g0, args, periodic, rtol, atol, ftol, max_steps, chord, con
         code1 = jnp.where(converged, SUCCESS, jnp.where(~ok, DIVERGED,
                                                         jnp.where(failed, LINESEARCH, code)))
         refactor = ~converged & ~failed & ((not chord) | (f1 > contraction * fnorm))
-        fac1 = jax.lax.cond(refactor, lambda: _factor_at(fn, u1, g1, args, periodic, jacobian),
-                            lambda: fac)
         hist = hist.at[k].set(f1)
-        return (k + 1, u1, g1, R1, f1, fac1, nfac + refactor.astype(jnp.int32),
-                converged | failed, code1, hist)
+        return (k + 1, u1, g1, R1, f1, fac, nfac, converged | failed, code1, hist, refactor)
 
-    init = (jnp.asarray(0), u0, g0, F0, f0, fac0, jnp.asarray(0 if have else 1), jnp.asarray(False),
-            jnp.asarray(MAX_STEPS), hist0)
-    k, u, g, _, _, fac, nfac, _, code, hist = jax.lax.while_loop(cond, body, init)
+    # strongly typed counters: a weakly typed carry would make while_loop trace the body twice
+    # (the body's int32 outputs differ from a weak init), and the body holds the assembly
+    i32 = lambda v: jnp.asarray(v, jnp.int32)
+    init = (i32(0), u0, g0, F0, jnp.asarray(f0, u0.dtype), fac0, i32(0 if have else 1),
+            jnp.asarray(False), i32(MAX_STEPS), hist0, jnp.asarray(fresh, bool) & have)
+    k, u, g, _, _, fac, nfac, _, code, hist, _ = jax.lax.while_loop(cond, body, init)
     return u, g, code, k, nfac, hist, fac
 
 
@@ -125,12 +130,13 @@ def newton_solve(fn, u0: Array, g0: Array, args=None, *, periodic: bool = False,
                  max_steps: int = 30, chord: bool = False, contraction: float = 0.3,
                  max_halvings: int = 8, factors: bd.Factorization | None = None,
                  throw: bool = False, implicit: bool = True,
-                 jacobian=None) -> NewtonSolution:
+                 jacobian=None, fresh=False) -> NewtonSolution:
     """Solve ``fn(u, g, args) = 0`` (see the module docstring for the options).
 
     ``jacobian(u, g, args)``, if given, returns the :class:`jaxvisco._banded.BandedJacobian` of
     ``fn`` (for instance by the chain rule, :func:`jaxvisco._local.assemble`) in place of the
-    coloured assembly.
+    coloured assembly. With ``factors``, ``fresh`` (a bool, may be traced) factors afresh at
+    ``u0`` before the first iteration instead of using them.
 
     ``implicit=False`` skips the implicit-function step (and its extra factorization): the
     solution then carries no derivative with respect to ``args``."""
@@ -138,7 +144,7 @@ def newton_solve(fn, u0: Array, g0: Array, args=None, *, periodic: bool = False,
     u_s, g_s, code, k, nfac, hist, fac = _iterate(
         fn, jax.lax.stop_gradient(u0), jax.lax.stop_gradient(g0), frozen_args, periodic,
         rtol, atol, ftol, max_steps, chord, contraction, max_halvings,
-        None if factors is None else jax.lax.stop_gradient(factors), jacobian)
+        None if factors is None else jax.lax.stop_gradient(factors), jacobian, fresh)
     if throw:
         code = eqx.error_if(code, code != SUCCESS,
                             "Newton's method failed: diverged, stalled or out of iterations "
