@@ -467,9 +467,9 @@ ASSEMBLIES = ("chain", "colouring")
 def Residual(scene: Scene, *, assembly: str = "chain") -> SceneResidual:
     """The residual of a scene (see :func:`make_residual`) as a hashable callable, equal for
     scenes of equal :meth:`Scene.structure`. ``assembly`` picks how Newton gets its banded
-    Jacobian: ``"chain"`` by the chain rule on the local form (:func:`make_jacobian`; 5.9x
-    faster than colouring at 11 x 301 and 7.5x at 22 x 1000, ``benchmarks/eulerian.py``, part
-    ``assembly``), ``"colouring"`` by ``5 b`` JVPs of the whole residual
+    Jacobian: ``"chain"`` by the chain rule on the local form (:func:`make_jacobian`; about
+    6x faster than colouring at 11 x 301 and 8x at 22 x 1000, ``benchmarks/eulerian.py``,
+    part ``assembly``), ``"colouring"`` by ``5 b`` JVPs of the whole residual
     (:func:`jaxvisco._banded.assemble`). Both are exact; they agree to round-off."""
     if assembly not in ASSEMBLIES:
         raise ValueError(f"assembly must be one of {ASSEMBLIES}, got {assembly!r}")
