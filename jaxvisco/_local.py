@@ -94,6 +94,8 @@ def evaluate(features, u_dot, u, grid: gr.Grid) -> dict:
 def _stencil(n: int, order: int, parity: str, length: float, periodic: bool) -> np.ndarray:
     """``L[j, d] = d(op u)_j / du_{j+d-2}`` of an xi operator (the same functions the features
     evaluate, applied to the identity), shape (n, 5)."""
+    if periodic and n < bd.WIDTH:
+        raise ValueError(f"a periodic grid needs at least {bd.WIDTH} columns, got {n}")
     grid = gr.Grid(n, 3, length=length, periodic=periodic)
     with jax.ensure_compile_time_eval():
         eye = jnp.eye(n)
@@ -103,11 +105,9 @@ def _stencil(n: int, order: int, parity: str, length: float, periodic: bool) -> 
     col = j + np.arange(bd.WIDTH)[None, :] - bd.HALF
     valid = np.ones_like(col, bool) if periodic else (col >= 0) & (col < n)
     L = np.where(valid, M[j, np.mod(col, n)], 0.0)
-    if periodic and n < bd.WIDTH:
-        raise ValueError(f"need at least {bd.WIDTH} columns")
     kept = np.zeros_like(M)
     np.add.at(kept, (np.broadcast_to(j, col.shape)[valid], np.mod(col, n)[valid]), L[valid])
-    if not np.allclose(kept, M, rtol=0, atol=0):
+    if not np.array_equal(kept, M):
         raise ValueError("an xi operator reaches beyond 2 columns")
     return L
 
@@ -138,8 +138,8 @@ def _fields(features, b: int) -> list:
     return fields
 
 
-def assemble(features, local, row_nodes, u_dot, u, grid: gr.Grid, rate_coef,
-             ) -> bd.BandedJacobian:
+def assemble(features, local, row_nodes, u_dot, u, grid: gr.Grid,
+             rate_coef) -> bd.BandedJacobian:
     """The block-banded Jacobian ``dR/du + rate_coef dR/du_dot`` of ``R = local(phi)``,
     ``phi = evaluate(features, u_dot, u, grid)``, by the chain rule (module docstring). No
     global unknowns."""
