@@ -40,7 +40,7 @@ import time
 
 import jax
 import numpy as np
-from _common import merge_json, peak_gib
+from _common import merge_json, peak_gib, timed
 
 import jaxvisco as jv
 from jaxvisco import _eulerian as eu
@@ -82,7 +82,7 @@ def per_step(material, n_xi, n_eta, dt, n_steps):
 def assembly(grids):
     """The Jacobian of a BDF step on the Fig. 3 scene at rest-plus-perturbation: coloured
     assembly (5 b JVPs of the residual, the method before) against the chain rule on the local
-    form, each jitted, best of 3 after compilation; with the scan LU factor and one solve for
+    form, each jitted, median of 3 after compilation; with the scan LU factor and one solve for
     scale, and the largest difference between the two Jacobians."""
     import jax.numpy as jnp
 
@@ -100,37 +100,20 @@ def assembly(grids):
         coloured = jax.jit(lambda u, m: bd.assemble(F, u, z, m))
         chain = jax.jit(lambda u, m: jac(u_dot, u, z, 0.0, m, c))
         fac = jax.jit(bd.factor)
+        sol = jax.jit(lambda F_, r: bd.solve(F_, r, z)[0])
         rec = {"grid": g, "unknowns_per_column": scene.block}
-        for name, f, arg in (("coloured", coloured, (u, mat)), ("chain", chain, (u, mat))):
-            t0 = time.perf_counter()
-            J = jax.block_until_ready(f(*arg))
-            rec[f"{name}_compile_s"] = time.perf_counter() - t0
-            best = float("inf")
-            for _ in range(3):
-                t0 = time.perf_counter()
-                J = jax.block_until_ready(f(*arg))
-                best = min(best, time.perf_counter() - t0)
-            rec[f"{name}_s"] = best
-            rec[f"_{name}"] = J
-        Jc, Jr = rec.pop("_coloured"), rec.pop("_chain")
+        for name, f in (("coloured", lambda: coloured(u, mat)), ("chain", lambda: chain(u, mat))):
+            first, rec[f"{name}_s"] = timed(f, repeats=3)
+            rec[f"{name}_compile_s"] = max(first - rec[f"{name}_s"], 0.0)
+        Jc, Jr = coloured(u, mat), chain(u, mat)
         rec["max_relative_difference"] = float(jnp.max(jnp.abs(Jc.bands - Jr.bands))
                                                / jnp.max(jnp.abs(Jc.bands)))
         del Jc
-        F_ = jax.block_until_ready(fac(Jr))
-        best = float("inf")
-        for _ in range(3):
-            t0 = time.perf_counter()
-            F_ = jax.block_until_ready(fac(Jr))
-            best = min(best, time.perf_counter() - t0)
-        rec["factor_s"] = best
-        sol = jax.jit(lambda F_, r: bd.solve(F_, r, z)[0])
-        jax.block_until_ready(sol(F_, u))
-        t0 = time.perf_counter()
-        jax.block_until_ready(sol(F_, u))
-        rec["solve_s"] = time.perf_counter() - t0
+        _, rec["factor_s"] = timed(lambda: fac(Jr), repeats=3)
+        F_ = fac(Jr)
+        _, rec["solve_s"] = timed(lambda: sol(F_, u), repeats=3)
         rec["speedup"] = rec["coloured_s"] / rec["chain_s"]
         rec["peak_rss_gib"] = peak_gib()
-        del Jr, F_
         recs.append(rec)
         print(f"assembly {g:>8} (b = {scene.block}): coloured {rec['coloured_s']:.3f} s, chain "
               f"{rec['chain_s']:.3f} s ({rec['speedup']:.1f}x), factor {rec['factor_s']:.3f} s, "

@@ -61,15 +61,15 @@ def _step(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, newton_
     a0, a1, a2 = bdf2_coefficients(dt, dt_prev, first)
     t1 = t + dt
 
+    rate = lambda un: (a0 * un + a1 * u + a2 * u_prev) / dt
+
     def F(un, gn, args):
-        u_dot = (a0 * un + a1 * u + a2 * u_prev) / dt
-        return residual(u_dot, un, gn, t1, args)
+        return residual(rate(un), un, gn, t1, args)
 
     jac = None
     if getattr(residual, "jacobian", None) is not None:
         def jac(un, gn, args):
-            u_dot = (a0 * un + a1 * u + a2 * u_prev) / dt
-            return residual.jacobian(u_dot, un, gn, t1, args, a0 / dt)
+            return residual.jacobian(rate(un), un, gn, t1, args, a0 / dt)
 
     if guess is None:
         w = dt / jnp.where(first, dt, dt_prev)
