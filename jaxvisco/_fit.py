@@ -331,7 +331,15 @@ def _lm_solve(model, experiments, u0, names, transforms, solver, rtol, atol, max
                             weighting)
     sol = optx.least_squares(res_u, optx.LevenbergMarquardt(rtol=rtol, atol=atol), u0,
                              max_steps=max_steps, throw=False, options={"jac": "fwd"})
-    return sol.value, sol.stats["num_steps"], sol.result == optx.RESULTS.successful
+    # Levenberg-Marquardt stops only on an accepted step that changes y and f by less than
+    # the tolerances. At a minimum reached to round-off every further trial raises the loss
+    # in its last digits, is rejected, and the run ends at max_steps although it has
+    # converged. Then the Gauss-Newton step from the last point is the test: within the
+    # same tolerances (optimistix's max norm), the point is the least-squares minimum.
+    u = sol.value
+    dx = jnp.linalg.lstsq(jax.jacfwd(res_u)(u), res_u(u))[0]
+    stationary = jnp.max(jnp.abs(dx)) <= atol + rtol * jnp.max(jnp.abs(u))
+    return u, sol.stats["num_steps"], (sol.result == optx.RESULTS.successful) | stationary
 
 
 def _optax(method, learning_rate):

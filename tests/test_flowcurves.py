@@ -61,3 +61,18 @@ def test_flow_curve_fits_recover_parameters(truth, start, observable):
         value, err = float(res.values[n]), float(res.stderr[n])
         assert abs(value - float(getattr(truth, n))) < 3 * err, (n, value, err)
     assert 0.4 < float(res.chi2_red) < 2.0
+
+
+def test_levenberg_marquardt_cut_short_is_not_reported_converged():
+    """The round-off stop (a Gauss-Newton step within the tolerances, for a minimum that
+    Levenberg-Marquardt reaches but cannot confirm by an accepted step) must not pass a run
+    stopped far from the minimum: two steps from the start above are not converged, the
+    full run is."""
+    truth = jv.HerschelBulkley(3.0, 1.2, 0.6)
+    exp = _noisy(truth, np.geomspace(1e-3, 1e2, 30), "sigma_xy", 0.02, 5)
+    names = list(jv.parameter_names(truth))
+    start = jv.HerschelBulkley(1.0, 1.0, 0.5)
+    short = jv.fit(start, exp, names, max_steps=2)
+    assert not bool(short.converged)
+    assert short.message == "did not converge within max_steps"
+    assert bool(jv.fit(start, exp, names).converged)
