@@ -506,13 +506,14 @@ def placeholder(n: int, b: int, m: int, *, periodic: bool = False,
                 dtype=jnp.float64) -> Factorization:
     """Zero factors with the shapes of a factored (n, b, m) Jacobian: a stand-in where a
     compiled function takes factors it will not use (the reuse of factors across steps)."""
-    J = BandedJacobian(bands=jnp.zeros((n, WIDTH, b, b), dtype), ug=jnp.zeros((n, b, m), dtype),
-                       gu=jnp.zeros((m, n, b), dtype), gg=jnp.zeros((m, m), dtype),
-                       periodic=periodic)
+    spec = lambda *shape: jax.ShapeDtypeStruct(shape, dtype)  # noqa: E731
+    J = BandedJacobian(bands=spec(n, WIDTH, b, b), ug=spec(n, b, m), gu=spec(m, n, b),
+                       gg=spec(m, m), periodic=periodic)
     # the method read now, not from a trace cached under another default
     method = default_method()
     shapes = jax.eval_shape(lambda J: factor(J, method=method), J)
-    return jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+    # zeros made here and copied over: jnp.zeros would compile one function per shape
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(np.zeros(x.shape, x.dtype)), shapes)
 
 
 def factor(J: BandedJacobian, *, method: str | None = None,

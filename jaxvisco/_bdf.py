@@ -37,12 +37,13 @@ from ._newton import SUCCESS, newton_solve
 from ._status import RunStatus
 
 
-def bdf2_coefficients(dt, dt_prev, first):
-    """(a0, a1, a2) of the variable-step BDF2 formula (BDF1 when ``first``)."""
-    w = dt / jnp.where(first, dt, dt_prev)
-    a0 = jnp.where(first, 1.0, (1 + 2 * w) / (1 + w))
-    a1 = jnp.where(first, -1.0, -(1 + w))
-    a2 = jnp.where(first, 0.0, w**2 / (1 + w))
+def bdf2_coefficients(dt, dt_prev, first, *, xp=jnp):
+    """(a0, a1, a2) of the variable-step BDF2 formula (BDF1 when ``first``); ``xp=np`` on
+    the host, where jnp would compile every operation on its own."""
+    w = dt / xp.where(first, dt, dt_prev)
+    a0 = xp.where(first, 1.0, (1 + 2 * w) / (1 + w))
+    a1 = xp.where(first, -1.0, -(1 + w))
+    a2 = xp.where(first, 0.0, w**2 / (1 + w))
     return a0, a1, a2
 
 
@@ -182,7 +183,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         w = np.broadcast_to(np.asarray(error_weight, float), np.shape(u0))
         if not (np.all(np.isfinite(w)) and np.all(w >= 0) and np.any(w > 0)):
             raise ValueError("error_weight must be finite, >= 0 and positive somewhere")
-        weight = jnp.asarray(w / w.sum())
+        weight = w / w.sum()
     dt_min = dt0 * 1e-6 if dt_min is None else dt_min
     dt_max = (t_end - t0) if dt_max is None else dt_max
     newton_kw = dict(newton or {})
@@ -214,7 +215,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         if t >= t_end - 1e-12 * max(1.0, abs(t_end)):
             break
         dt = min(dt, t_end - t, dt_max)
-        a0 = float(bdf2_coefficients(dt, dt_prev, first)[0])
+        a0 = float(bdf2_coefficients(dt, dt_prev, first, xp=np)[0])
         fresh = not (reuse_factors and fac_coef is not None
                      and abs(a0 / dt - fac_coef) <= reuse_change * fac_coef)
         if len(ts) >= 3:
@@ -223,17 +224,19 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
             tq, t1 = np.array(ts[-3:]), t + dt
             lag = [np.prod([(t1 - tq[m]) / (tq[i] - tq[m]) for m in range(3) if m != i])
                    for i in range(3)]
-            pred = jnp.asarray(sum(c * us[-3 + i] for i, c in enumerate(lag)))
+            pred = sum(c * us[-3 + i] for i, c in enumerate(lag))
         else:
             w = dt / dt_prev
-            pred = u if first else u + w * (u - u_prev)
+            pred = us[-1] if first else us[-1] + w * (us[-1] - np.asarray(u_prev))
         # ``first`` traced too: one compiled step serves the BDF1 start and the BDF2 steps
         sol, _ = step(u, u_prev, g, f64(t), f64(dt), f64(dt_prev), jnp.asarray(first), args,
                       fac, jnp.asarray(fresh), pred)
         # ``fac`` was donated: hold the returned factors; they belong to this step's a0/dt
         # when the step factored (at the start or inside Newton)
         fac = sol.factors
-        converged = int(sol.result) == SUCCESS and bool(jnp.all(jnp.isfinite(sol.u)))
+        # host-side checks in numpy: eager jnp would compile each operation on its own
+        u_new = np.asarray(sol.u)
+        converged = int(sol.result) == SUCCESS and bool(np.all(np.isfinite(u_new)))
         if converged and int(sol.factorizations) > 0:
             fac_coef = a0 / dt
         if not converged and not fresh:
@@ -243,9 +246,9 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         if ok and rtol is not None and len(ts) >= 3:
             # Milne device: for constant steps the BDF2 local error is
             # (2/9) / (1 + 2/9) = 2/11 of the corrector-predictor difference.
-            scale = atol + rtol * jnp.abs(sol.u)
-            e2 = (2 / 11 * (sol.u - pred) / scale) ** 2
-            err = float(jnp.sqrt(jnp.mean(e2) if weight is None else jnp.sum(weight * e2)))
+            scale = atol + rtol * np.abs(u_new)
+            e2 = (2 / 11 * (u_new - pred) / scale) ** 2
+            err = float(np.sqrt(np.mean(e2) if weight is None else np.sum(weight * e2)))
             ok = err <= 1.0
         if not ok:
             rejected += 1
@@ -263,7 +266,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         u_prev, u, g = u, sol.u, sol.g
         t, dt_prev, first = t + dt, dt, False
         ts.append(t)
-        us.append(np.asarray(u))
+        us.append(u_new)
         gs.append(np.asarray(g))
         its.append(int(sol.iterations))
         nfs.append(int(sol.factorizations))

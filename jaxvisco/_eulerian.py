@@ -148,36 +148,48 @@ class Scene(eqx.Module, strict=True):
     def initial_state(self, eps=None):
         """Rest, ``A = I`` (labels ``R = r``, ``Z = z``), ``h = h0`` (eq. h0) and
         ``p = kappa(h0)``; ``eps`` (default the scene's) may be traced."""
-        grid = self.grid
-        nx, ne = grid.n_xi, grid.n_eta
         eps = self.eps if eps is None else eps
-        h = 1 - eps * jnp.cos(jnp.asarray(grid.xi) / 2)
-        z = jnp.zeros((nx, ne))
-        kappa = graph_curvature(h, gr.d_xi(h, grid), gr.d2_xi(h, grid))
-        p = jnp.broadcast_to(kappa[:, None], (nx, ne - 2))
-        P = None
-        if self.labels:
-            XI, ETA = (jnp.asarray(a) for a in grid.mesh())
-            P = jnp.stack([h[:, None] * ETA, XI], -1)
-        elif self.polymer:
-            P = jnp.broadcast_to(jnp.asarray([1.0, 0.0, 1.0, 1.0]), (nx, ne, 4))
-        return self.join(z, z, p, h, P)
+        return _initial_state(self.structure(), jnp.asarray(eps, jnp.float64))
 
     def conformation(self, u):
         """``A`` (rr, rz, zz, tt) at every node, shape (n_xi, n_eta, 4); None if Newtonian."""
-        ur, uz, p, h, P = self.split(jnp.asarray(u))
-        if not self.labels:
-            return P
-        grid = self.grid
-        hx = gr.d_xi(h, grid, parity="even")
-        R, Z = P[..., 0], P[..., 1]
-        bc = lambda a: jnp.broadcast_to(a, R.shape)
-        eta = bc(jnp.asarray(grid.eta)[None, :])
-        q = (R, gr.d_xi(R, grid, parity="even"), gr.d_eta(R, grid),
-             gr.d_xi(Z, grid, parity="odd"), gr.d_eta(Z, grid), bc(h[:, None]),
-             bc(hx[:, None]), eta)
-        fn = lambda *q: components(_label_conformation(*q, upper=self.upper))
-        return jax.vmap(jax.vmap(fn))(*q)
+        return _conformation(self.structure(), jnp.asarray(u))
+
+
+# compiled as a whole: op by op, each of their few dozen operations would compile on its own
+# (about 2 s of a cold launch)
+@eqx.filter_jit
+def _initial_state(scene: Scene, eps):
+    grid = scene.grid
+    nx, ne = grid.n_xi, grid.n_eta
+    h = 1 - eps * jnp.cos(jnp.asarray(grid.xi) / 2)
+    z = jnp.zeros((nx, ne))
+    kappa = graph_curvature(h, gr.d_xi(h, grid), gr.d2_xi(h, grid))
+    p = jnp.broadcast_to(kappa[:, None], (nx, ne - 2))
+    P = None
+    if scene.labels:
+        XI, ETA = (jnp.asarray(a) for a in grid.mesh())
+        P = jnp.stack([h[:, None] * ETA, XI], -1)
+    elif scene.polymer:
+        P = jnp.broadcast_to(jnp.asarray([1.0, 0.0, 1.0, 1.0]), (nx, ne, 4))
+    return scene.join(z, z, p, h, P)
+
+
+@eqx.filter_jit
+def _conformation(scene: Scene, u):
+    ur, uz, p, h, P = scene.split(u)
+    if not scene.labels:
+        return P
+    grid = scene.grid
+    hx = gr.d_xi(h, grid, parity="even")
+    R, Z = P[..., 0], P[..., 1]
+    bc = lambda a: jnp.broadcast_to(a, R.shape)
+    eta = bc(jnp.asarray(grid.eta)[None, :])
+    q = (R, gr.d_xi(R, grid, parity="even"), gr.d_eta(R, grid),
+         gr.d_xi(Z, grid, parity="odd"), gr.d_eta(Z, grid), bc(h[:, None]),
+         bc(hx[:, None]), eta)
+    fn = lambda *q: components(_label_conformation(*q, upper=scene.upper))
+    return jax.vmap(jax.vmap(fn))(*q)
 
 
 def _label_conformation(R, Rx, Re, Zx, Ze, h, hx, eta, *, upper):
@@ -454,7 +466,7 @@ class ThreadState(eqx.Module, strict=True):
 
 def thread_state(scene: Scene, u) -> ThreadState:
     """The named fields of the unknown vector ``u`` of ``scene``."""
-    ur, uz, p, h, P = (None if a is None else np.asarray(a) for a in scene.split(jnp.asarray(u)))
+    ur, uz, p, h, P = scene.split(np.asarray(u))  # numpy: no compilation per slice
     A = scene.conformation(u)
     XI, ETA = scene.grid.mesh()
     return ThreadState(h=h, u_r=ur, u_z=uz, p=p, A=None if A is None else np.asarray(A),

@@ -90,17 +90,29 @@ def evaluate(features, u_dot, u, grid: gr.Grid) -> dict:
     return out
 
 
+@functools.lru_cache(maxsize=16)
+def _xi_matrices(n: int, length: float, periodic: bool) -> dict:
+    """The first and second xi derivatives of every parity as (n, n) matrices: the grid's own
+    functions applied to the identity, compiled as one function (op by op, each operation
+    would compile on its own while the step is traced)."""
+    grid = gr.Grid(n, 3, length=length, periodic=periodic)
+
+    def ops(eye):
+        return {(o, p): (gr.d_xi if o == 1 else gr.d2_xi)(eye, grid, parity=p)
+                for o in (1, 2) for p in gr.PARITIES}
+
+    with jax.ensure_compile_time_eval():
+        out = jax.jit(ops)(np.eye(n))
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
 @functools.lru_cache(maxsize=64)
 def _stencil(n: int, order: int, parity: str, length: float, periodic: bool) -> np.ndarray:
     """``L[j, d] = d(op u)_j / du_{j+d-2}`` of an xi operator (the same functions the features
     evaluate, applied to the identity), shape (n, 5)."""
     if periodic and n < bd.WIDTH:
         raise ValueError(f"a periodic grid needs at least {bd.WIDTH} columns, got {n}")
-    grid = gr.Grid(n, 3, length=length, periodic=periodic)
-    with jax.ensure_compile_time_eval():
-        eye = jnp.eye(n)
-        M = np.asarray(eye if order == 0 else (gr.d_xi if order == 1 else gr.d2_xi)(
-            eye, grid, parity=parity))
+    M = np.eye(n) if order == 0 else _xi_matrices(n, length, periodic)[(order, parity)]
     j = np.arange(n)[:, None]
     col = j + np.arange(bd.WIDTH)[None, :] - bd.HALF
     valid = np.ones_like(col, bool) if periodic else (col >= 0) & (col < n)

@@ -1,10 +1,17 @@
 """Figures of the thread methods (kept out of the physics modules): Fig. 4 for the
 elastic equilibrium, Figs. 3a-e for a collapse run. matplotlib is imported on first use."""
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
 from ._axisym import components, tensor
+
+
+@eqx.filter_jit
+def _stress(material, A):
+    """Polymer stress components on a conformation field, compiled as one function."""
+    return components(material.stress(tensor(A)))
 
 
 def equilibrium_figure(result, path, *, every: int | None = None) -> None:
@@ -61,7 +68,7 @@ def collapse_figures(run, material, out) -> list:
     if run.scene.polymer:
         st = run.state()
         Zm, Rm = np.asarray(st.z), np.asarray(st.r)
-        S = np.asarray(components(material.stress(tensor(jnp.asarray(st.A)))))
+        S = np.asarray(_stress(material, jnp.asarray(st.A)))
         fig, axes = plt.subplots(4, 1, figsize=(7, 8), sharex=True)
         for ax, c, name in zip(axes, (2, 1, 0, 3), ("zz", "zr", "rr", "thetatheta")):
             m = ax.pcolormesh(Zm, Rm, S[..., c], shading="gouraud", cmap="viridis")

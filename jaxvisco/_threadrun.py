@@ -52,7 +52,7 @@ class SceneResidual(eqx.Module, strict=True):
         self.build_jacobian = build_jacobian
 
     def __call__(self, u_dot, u, g, t, args):
-        return self.build(self.scene)(u_dot, u, g, t, args)
+        return _evaluate(self, u_dot, u, g, jnp.asarray(t), args)
 
     @property
     def jacobian(self):
@@ -61,6 +61,14 @@ class SceneResidual(eqx.Module, strict=True):
         if self.build_jacobian is None:
             return None
         return self.build_jacobian(self.scene)
+
+
+@eqx.filter_jit
+def _evaluate(residual, u_dot, u, g, t, args):
+    """The residual behind its own jit: the several places a compiled step evaluates it (the
+    first residual, Newton's line search) then share one trace instead of tracing the
+    physics anew at each (about 0.6 s each for a labels scene)."""
+    return residual.build(residual.scene)(u_dot, u, g, t, args)
 
 
 class Collapse(eqx.Module, strict=True):
