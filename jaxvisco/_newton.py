@@ -87,17 +87,21 @@ def _iterate(fn, u0, g0, args, periodic, rtol, atol, ftol, max_steps, chord, con
             Rn = fn(un, gn, args)
             return un, gn, Rn, _rms(*Rn)
 
+        # ``j`` trials so far: the full step first, then up to max_halvings halvings. The
+        # first trial runs inside the loop too, so that the residual appears once in the
+        # compiled program rather than twice (less for XLA to compile)
         def ls_cond(c):
             j, alpha, _, _, _, fn_new = c
-            return (j < max_halvings) & ~(fn_new < (1 - 1e-4 * alpha) * fnorm) & ~(fnorm == 0)
+            shorter = ~(fn_new < (1 - 1e-4 * alpha) * fnorm) & ~(fnorm == 0)
+            return (j == 0) | ((j <= max_halvings) & shorter)
 
         def ls_body(c):
             j, alpha, _, _, _, _ = c
-            alpha = alpha / 2
+            alpha = jnp.where(j == 0, jnp.ones_like(alpha), alpha / 2)
             return (j + 1, alpha) + trial(alpha)
 
-        first = (0, jnp.asarray(1.0, u.dtype)) + trial(1.0)
-        _, alpha, un, gn, Rn, fnew = jax.lax.while_loop(ls_cond, ls_body, first)
+        none = (i32(0), jnp.asarray(1.0, u.dtype), u, g, R, fnorm)
+        _, alpha, un, gn, Rn, fnew = jax.lax.while_loop(ls_cond, ls_body, none)
         reduced = (fnew < (1 - 1e-4 * alpha) * fnorm) | (fnorm == 0)
         # a full step that does not reduce |F| is still taken when it is tiny (round-off)
         step = alpha * _rms(dx, dy)
