@@ -143,17 +143,24 @@ class MixedScene(eqx.Module, strict=True):
     def initial_state(self, eps=None):
         """The reference at rest: ``r_n = h0(xi) eta``, ``Z_n = xi``, ``v = 0``,
         ``p = kappa(h0)``; ``eps`` (default the scene's) may be traced."""
-        grid = self.grid
         eps = self.eps if eps is None else eps
-        XI, ETA = (jnp.asarray(a) for a in grid.mesh())
-        h = h0_of(jnp.asarray(grid.xi), eps)[0]
-        kappa = graph_curvature(h, gr.d_xi(h, grid), gr.d2_xi(h, grid))
-        p = jnp.broadcast_to(kappa[:, None], (grid.n_xi, grid.n_eta - 2))
-        z = jnp.zeros_like(XI)
-        return self.join(h[:, None] * ETA, XI, z, z, p)
+        return _initial_state(self.structure(), jnp.asarray(eps, jnp.float64))
 
     def state(self, u) -> "MixedState":
         return mixed_state(self, u)
+
+
+# compiled as a whole: op by op, each operation would compile on its own (about 1 s of a
+# cold launch here, 2.5 s more for the state's conformation)
+@eqx.filter_jit
+def _initial_state(scene: MixedScene, eps):
+    grid = scene.grid
+    XI, ETA = (jnp.asarray(a) for a in grid.mesh())
+    h = h0_of(jnp.asarray(grid.xi), eps)[0]
+    kappa = graph_curvature(h, gr.d_xi(h, grid), gr.d2_xi(h, grid))
+    p = jnp.broadcast_to(kappa[:, None], (grid.n_xi, grid.n_eta - 2))
+    z = jnp.zeros_like(XI)
+    return scene.join(h[:, None] * ETA, XI, z, z, p)
 
 
 class MixedState(eqx.Module, strict=True):
@@ -351,13 +358,19 @@ def _diagnostics(scene: MixedScene, u, args) -> dict:
 
 def mixed_state(scene: MixedScene, u, eps=None) -> MixedState:
     """The named fields of the unknown vector ``u`` of ``scene``."""
-    u = jnp.asarray(u)
-    d = _fields(scene, u, scene.eps if eps is None else eps)
-    r, Z, vr, vz, p = (np.asarray(a) for a in scene.split(u))
-    A = np.asarray(components(_conformation3(scene, d))) if scene.polymer else None
+    eps = scene.eps if eps is None else eps
+    R, A = _reference_and_conformation(scene.structure(), jnp.asarray(u),
+                                       jnp.asarray(eps, jnp.float64))
+    r, Z, vr, vz, p = scene.split(np.asarray(u))
     XI, _ = scene.grid.mesh()
-    return MixedState(h=r[:, -1], r=r, z=XI, R=np.asarray(d["R"]), Z=Z, u_r=vr, u_z=vz, p=p,
-                      A=A)
+    return MixedState(h=r[:, -1], r=r, z=XI, R=np.asarray(R), Z=Z, u_r=vr, u_z=vz, p=p,
+                      A=None if A is None else np.asarray(A))
+
+
+@eqx.filter_jit
+def _reference_and_conformation(scene: MixedScene, u, eps):
+    d = _fields(scene, u, eps)
+    return d["R"], components(_conformation3(scene, d)) if scene.polymer else None
 
 
 def _diagnosis(scene: MixedScene, u, hist) -> str:
