@@ -513,7 +513,7 @@ def placeholder(n: int, b: int, m: int, *, periodic: bool = False,
     method = default_method()
     shapes = jax.eval_shape(lambda J: factor(J, method=method), J)
     # zeros made here and copied over: jnp.zeros would compile one function per shape
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(np.zeros(x.shape, x.dtype)), shapes)
+    return jax.tree_util.tree_map(lambda x: jax.device_put(np.zeros(x.shape, x.dtype)), shapes)
 
 
 def factor(J: BandedJacobian, *, method: str | None = None,

@@ -124,6 +124,10 @@ def test_second_run_with_other_parameters_reuses_the_compiled_step():
     eu.collapse(jv.OldroydB(0.05, float("inf"), 0.5), eps=0.05, **kw)
     first = len(compiles)
     assert first > 0  # the listener sees compilations
+    # whole functions only (the step, the diagnostics, the initial state, the xi stencils,
+    # a few parameter checks: 8 here); with the setup and the host loop run op by op, each
+    # operation compiled on its own: 77 (commit 8f15c6d)
+    assert first <= 12, first
     run = eu.collapse(jv.OldroydB(0.08, float("inf"), 0.7), eps=0.03, **kw)
     assert run.status == "completed"
     assert len(compiles) == first  # G, Oh and eps changed: nothing was compiled again
