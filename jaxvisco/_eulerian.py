@@ -157,7 +157,7 @@ class Scene(eqx.Module, strict=True):
 
 
 # compiled as a whole: op by op, each of their few dozen operations would compile on its own
-# (about 2 s of a cold launch)
+# (about 1 s of a cold launch for the initial state, 2.5 s for the conformation and figures)
 @eqx.filter_jit
 def _initial_state(scene: Scene, eps):
     grid = scene.grid

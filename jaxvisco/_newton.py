@@ -97,11 +97,11 @@ def _iterate(fn, u0, g0, args, periodic, rtol, atol, ftol, max_steps, chord, con
 
         def ls_body(c):
             j, alpha, _, _, _, _ = c
-            alpha = jnp.where(j == 0, jnp.ones_like(alpha), alpha / 2)
+            alpha = alpha / 2  # the first trial halves the initial 2: the full step
             return (j + 1, alpha) + trial(alpha)
 
-        none = (i32(0), jnp.asarray(1.0, u.dtype), u, g, R, fnorm)
-        _, alpha, un, gn, Rn, fnew = jax.lax.while_loop(ls_cond, ls_body, none)
+        no_trial = (i32(0), jnp.asarray(2.0, u.dtype), u, g, R, fnorm)
+        _, alpha, un, gn, Rn, fnew = jax.lax.while_loop(ls_cond, ls_body, no_trial)
         reduced = (fnew < (1 - 1e-4 * alpha) * fnorm) | (fnorm == 0)
         # a full step that does not reduce |F| is still taken when it is tiny (round-off)
         step = alpha * _rms(dx, dy)
