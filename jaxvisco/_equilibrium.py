@@ -339,11 +339,11 @@ def _initial_guess(thread: Thread):
     ne = thread.grid.n_eta
     # at the reference state sigma = -p I, so the surface condition gives p = kappa(h0)
     xi, e = thread.grid.xi_half, thread.eps
-    kappa = np.asarray(graph_curvature(1 - e * np.cos(xi / 2), 0.5 * e * np.sin(xi / 2),
-                                       0.25 * e * np.cos(xi / 2)))
+    kappa = np.asarray(_curvature(1 - e * np.cos(xi / 2), 0.5 * e * np.sin(xi / 2),
+                                  0.25 * e * np.cos(xi / 2)))
     p = np.zeros((R.shape[0], ne - 1))
     p[:-1, :-1] = kappa[:, None]  # the half nodes; the last row is the dummy
-    p[:, -1] = np.asarray(graph_curvature(*thread.h0()))  # the surface nodes
+    p[:, -1] = np.asarray(_curvature(*thread.h0()))  # the surface nodes
     return jnp.asarray(np.concatenate([R, Z, p], axis=1))
 
 
@@ -352,8 +352,11 @@ def shear_modulus(material: AbstractMaterial) -> Array:
     (lam = inf, a = +-1) in simple shear ``F = I + gamma e_x e_y``, from ``material.stress``:
     ``G`` for neo-Hookean and the elastic limit of Oldroyd-A, ``2 (C1 + C2)`` for
     Mooney-Rivlin."""
-    upper = float(material.a) > 0
+    return _shear_modulus(material, float(material.a) > 0)
 
+
+@eqx.filter_jit
+def _shear_modulus(material: AbstractMaterial, upper: bool) -> Array:
     def s_xy(g):
         F = jnp.eye(3).at[0, 1].set(g)
         return material.stress(_conformation(F, upper))[0, 1]
@@ -401,8 +404,14 @@ def _solve(thread: Thread, u0, args: _Args, options: tuple):
     return sol.u, sol.result, sol.iterations, folded, sol.history
 
 
+# compiled as wholes: eagerly, the fields of each state and the initial guess dispatched about
+# 150 small XLA programs (7 s of compiling for a continuation on 61 x 9)
+_compiled_fields = eqx.filter_jit(_fields)
+_curvature = jax.jit(graph_curvature)
+
+
 def _state(thread, args, u, iterations, residuals, wall):
-    f = jax.tree_util.tree_map(np.asarray, _fields(thread, args, u))
+    f = jax.tree_util.tree_map(np.asarray, _compiled_fields(thread, args, u))
     R, Z = thread.reference()
     el, ar = float(f["elastic"]), float(f["area"])
     return EquilibriumState(

@@ -22,10 +22,21 @@ from jaxvisco._cli import main as cli
 NX, NE = 61, 9
 
 
+COMPILES = []  # XLA compilations during the fixture's continuation
+
+
 @pytest.fixture(scope="module")
 def soft():
     """Continuation to G = 0.2 and 0.1 on the module's grid (reused by several tests)."""
-    return jv.elastic_equilibrium([0.2, 0.1], n_xi=NX, n_eta=NE)
+    def count(event, duration, **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            COMPILES.append(duration)
+
+    jax.monitoring.register_event_duration_secs_listener(count)
+    try:
+        return jv.elastic_equilibrium([0.2, 0.1], n_xi=NX, n_eta=NE)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(count)
 
 
 # --------------------------------------------------------------------------- operators
@@ -122,6 +133,14 @@ def test_volume_is_conserved_to_roundoff(soft):
         assert abs(st.volume_surface / st.volume_reference - 1) < 1e-5
 
 
+def test_a_continuation_compiles_a_handful_of_programs(soft):
+    """The Newton solve, the fields of a state, the modulus and the initial guess compile as
+    wholes (8 programs measured, fewer if an earlier test compiled some); evaluated op by op
+    they were about 160 small programs, 7 s of compiling on 61 x 9."""
+    assert soft.status == "completed"
+    assert len(COMPILES) <= 12, len(COMPILES)
+
+
 def test_a_thin_thread_forms_below_the_elastic_rayleigh_plateau_threshold(soft):
     """Fig. 4: at G = 0.2 the shape stays close to the sinusoid (the neck deepens a few
     times eps), at G = 0.1 a thread forms at the neck, less than a third of the drop's
@@ -206,6 +225,7 @@ def test_other_energies_share_the_path():
     assert g_small.h_min > nh.h_min
 
 
+@pytest.mark.slow
 def test_failed_continuation_keeps_every_converged_state():
     # G = 1e-4 is far below what a 7 x 41 Lagrangian grid resolves: the stretched thread
     # holds too few xi lines and the mesh folds near G = 0.02 (min_step 0.1 gives up after
@@ -219,9 +239,10 @@ def test_failed_continuation_keeps_every_converged_state():
     assert all(abs(s.volume / s.volume_reference - 1) < 1e-10 for s in res.path)
 
 
-def test_cli_writes_summary_shapes_fields_and_figure(tmp_path, capsys):
+def test_cli_writes_summary_shapes_fields_and_figure(tmp_path, capsys, soft):
+    # on the module's grid, after the fixture: the command reuses its compiled solve
     out = tmp_path / "eq"
-    rc = cli(["equilibrium", "--G", "0.5", "--G", "0.3", "--nxi", "41", "--neta", "7",
+    rc = cli(["equilibrium", "--G", "0.5", "--G", "0.3", "--nxi", str(NX), "--neta", str(NE),
               "--out", str(out)])
     assert rc == 0
     text = capsys.readouterr().out
@@ -235,9 +256,9 @@ def test_cli_writes_summary_shapes_fields_and_figure(tmp_path, capsys):
             assert np.isfinite(s[key])
     shape = np.loadtxt(out / "shape_G0.3.csv", delimiter=",", skiprows=1)
     # the neck's mirror plane z = 0 (its row is z - Z = 0, met to Newton's round-off)
-    assert shape.shape == (41, 2) and abs(shape[0, 0]) < 1e-14
+    assert shape.shape == (NX, 2) and abs(shape[0, 0]) < 1e-14
     f = np.load(out / "fields_G0.5.npz")
-    assert f["sigma"].shape == (41, 7, 3, 3)
+    assert f["sigma"].shape == (NX, NE, 3, 3)
     assert (out / "equilibrium.png").stat().st_size > 10_000
 
 
