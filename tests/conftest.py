@@ -1,4 +1,5 @@
 import os
+import tempfile
 
 import jax
 import numpy as np
@@ -10,6 +11,15 @@ jax.config.update("jax_enable_x64", True)
 # the CLI's persistent cache stays out of the user's home folder: tests that measure it pass
 # --cache-dir (subprocesses inherit this)
 os.environ.setdefault("JAXVISCO_COMPILE_CACHE", "0")
+
+# Most of the suite's time is XLA compiling (about 2/3, measured). The two xdist workers
+# share one persistent cache for this session, so a program that both compile (the same
+# small thread scene in several CLI tests, say) is compiled once. The folder is made by the
+# first process (the controller) and handed to the workers through the environment.
+if "JAXVISCO_TEST_CACHE" not in os.environ:
+    os.environ["JAXVISCO_TEST_CACHE"] = tempfile.mkdtemp(prefix="jaxvisco-test-cache-")
+jax.config.update("jax_compilation_cache_dir", os.environ["JAXVISCO_TEST_CACHE"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 @pytest.fixture

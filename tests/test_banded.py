@@ -98,7 +98,7 @@ def test_block_lu_solves_to_roundoff(n, periodic, m):
     rhs = np.concatenate([np.asarray(r).ravel(), np.asarray(rg)])
     cond = np.linalg.cond(A)
     for solver, M in ((bd.solve, A), (bd.solve_transpose, A.T)):
-        x, y = solver(F, r, rg)
+        x, y = jax.jit(solver)(F, r, rg)
         z = np.concatenate([np.asarray(x).ravel(), np.asarray(y)])
         ref = np.linalg.solve(M, rhs)
         # backward-stable solves: error <= cond * eps * a modest growth factor
@@ -107,7 +107,7 @@ def test_block_lu_solves_to_roundoff(n, periodic, m):
 
 
 @pytest.mark.parametrize("n, periodic, m, parts", [
-    (57, False, 1, 4), (42, True, 1, 3),
+    (42, True, 1, 3), pytest.param(57, False, 1, 4, marks=pytest.mark.slow),
     pytest.param(40, False, 0, 2, marks=pytest.mark.slow),
     pytest.param(31, False, 0, 2, marks=pytest.mark.slow)])
 def test_partitioned_factorization_equals_the_scan_lu(n, periodic, m, parts):

@@ -77,7 +77,7 @@ def test_a_residual_that_is_not_nodewise_is_not_assembled_right():
     bad = lambda d: local(d).at[:, 0].add(d["a"][:, NE - 1] ** 2)
     rng = np.random.default_rng(4)
     u = jnp.asarray(0.4 * rng.standard_normal((11, 2 * NE - 1)))
-    J = lc.assemble(feats, bad, rows, u, u, grid, 1.0)
+    J = jax.jit(lambda u: lc.assemble(feats, bad, rows, u, u, grid, 1.0))(u)
     dense = _dense(lambda v: bad(lc.evaluate(feats, u + (v - u), v, grid)), u)
     assert float(jnp.max(jnp.abs(bd.to_dense(J) - dense))) > 1e-3
 
@@ -110,9 +110,9 @@ SCENES = {
 }
 
 
-# the default run covers labels, the conformation tensor with relaxation and no solvent; the
-# rest are slow (a dense jacfwd compiles in 6-10 s each)
-DEFAULT = ("labels (Oldroyd-B, lam = inf)", "finite lam", "FENE-P, Oh = 0")
+# the default run covers the main job's scene (labels); the rest are slow (each compiles its
+# residual, its chain-rule Jacobian and a dense jacfwd: 20-35 s on 2 cores)
+DEFAULT = ("labels (Oldroyd-B, lam = inf)",)
 
 
 @pytest.mark.parametrize("name", [n if n in DEFAULT else pytest.param(n, marks=pytest.mark.slow)

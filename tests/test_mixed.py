@@ -50,26 +50,26 @@ def test_cylinder_at_rest_is_exact_and_the_jacobian_is_exact():
     block-banded Jacobian reproduces jax.jvp (round-off of sums of ~30 terms per row)."""
     sc = mx.MixedScene(FIG3, n_xi=11, n_eta=5, eps=0.0)
     res = mx.Residual(sc)
-    u = sc.initial_state()
-    args = (FIG3, jnp.asarray(0.0))
-    R, _ = res(jnp.zeros_like(u), u, jnp.zeros(0), 0.0, args)
+    f = lambda v, g, a: res(jnp.zeros_like(v), v, g, 0.0, a)  # noqa: E731
+    # jitted (eagerly the assembly alone dispatched op by op for 18 s)
+    residual = jax.jit(lambda v, eps: f(v, jnp.zeros(0), (FIG3, eps))[0])
+    R = residual(sc.initial_state(), jnp.asarray(0.0))
     assert float(jnp.max(jnp.abs(R))) < 1e-13
     args = (FIG3, jnp.asarray(0.1))
     u = mx.MixedScene(FIG3, n_xi=11, n_eta=5, eps=0.1).initial_state()
     u = u + 1e-3 * jax.random.normal(jax.random.PRNGKey(0), u.shape)
-    f = lambda v, g, a: res(jnp.zeros_like(v), v, g, 0.0, a)  # noqa: E731
-    J = np.asarray(bd.to_dense(bd.assemble(f, u, jnp.zeros(0), args)))
+    J = np.asarray(jax.jit(lambda v, a: bd.to_dense(bd.assemble(f, v, jnp.zeros(0), a)))(u, args))
     # J v against forward-mode products on random directions: a wrong entry of J shows in
     # every such product with probability one
-    fv = jax.jit(lambda v, w: jax.jvp(lambda x: f(x, jnp.zeros(0), args)[0], (v,), (w,))[1])
+    fv = jax.jit(lambda v, w, a: jax.jvp(lambda x: f(x, jnp.zeros(0), a)[0], (v,), (w,))[1])
     for k in range(3):
         w = jax.random.normal(jax.random.PRNGKey(k + 1), u.shape)
-        Jw = np.asarray(fv(u, w)).ravel()
+        Jw = np.asarray(fv(u, w, args)).ravel()
         assert np.abs(J @ np.asarray(w).ravel() - Jw).max() < 1e-12 * np.abs(J).max() * 30
 
 
-@pytest.mark.parametrize("material", [
-    FIG3, pytest.param(jv.Newtonian(0.79), marks=pytest.mark.slow)], ids=["fig3", "newtonian"])
+@pytest.mark.slow
+@pytest.mark.parametrize("material", [FIG3, jv.Newtonian(0.79)], ids=["fig3", "newtonian"])
 def test_agrees_with_method_I(material):
     """Two independent discretisations of the same physics (Fig. 8: "virtually identical"):
     method II against method I at the same grid and steps through the collapse to t = 20
@@ -87,6 +87,7 @@ def test_agrees_with_method_I(material):
     assert a.history["h_min"][-1] < 0.5  # the collapse happened
 
 
+@pytest.mark.slow
 def test_elastic_solid_growth_rate_matches_linear_theory():
     """Oh = 0, G = 0.0119, k = 1/2: the linearised inviscid elastic cylinder is the viscous
     one with viscosity G / omega (Kelvin-Voigt correspondence, tests/helpers.py), the root of
@@ -109,6 +110,7 @@ def test_elastic_solid_growth_rate_matches_linear_theory():
     assert abs(omega / ref - 1) < 2e-3, omega
 
 
+@pytest.mark.slow
 def test_elastic_solid_conserves_energy_to_second_order_in_dt():
     """Oh = 0 has no dissipation: kinetic + elastic + surface energy is conserved by the
     equations. Its discrete drift to t = 8 (h_min 0.95 -> 0.48, eps = 0.1) is a spatial part

@@ -19,6 +19,7 @@ def _sum(results, name):
     return sum(np.asarray(getattr(r, name)) for r in results)
 
 
+@pytest.mark.slow
 def test_protocols_add_the_modes_stresses():
     mm = jv.MultiMode(MODES, eta_s=ETA_S)
     single = [MODES[0].__class__(*[getattr(MODES[0], f) for f in ("G", "lam", "alpha")],

@@ -1,6 +1,8 @@
 """Newton on a structured residual: quadratic (full) and linear (chord) convergence, result
 codes, and implicit-function-theorem derivatives against central differences."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,7 +24,14 @@ def bratu(u, gl, lam):
 
 
 def solve(lam, **kw):
-    return nt.newton_solve(bratu, jnp.zeros((21, 7)), jnp.zeros(1), lam, **kw)
+    return _solver(**kw)(lam)
+
+
+@functools.cache
+def _solver(**kw):
+    # one compiled solve per set of options (eagerly its loops compiled op by op: 17 s)
+    return jax.jit(lambda lam: nt.newton_solve(bratu, jnp.zeros((21, 7)), jnp.zeros(1), lam,
+                                               **kw))
 
 
 def test_full_newton_converges_quadratically():
@@ -35,7 +44,6 @@ def test_full_newton_converges_quadratically():
     assert np.all(np.log(e[1:]) / np.log(e[:-1]) > 1.7)
 
 
-@pytest.mark.slow
 def test_chord_converges_linearly_with_fewer_factorizations():
     full = solve(1.5)
     chord = solve(1.5, chord=True, contraction=0.5)
@@ -54,15 +62,15 @@ def no_root(u, gl, args):
     return u**2 + 1.0 + 0.0 * g.d2_xi(u, GRID), gl - 1.0
 
 
-@pytest.mark.slow
 def test_failure_is_a_result_code_and_throw_raises():
     u0 = jnp.full((21, 7), 0.5)
-    bad = nt.newton_solve(no_root, u0, jnp.zeros(1), None, max_steps=12)
+    run = lambda throw: jax.jit(  # noqa: E731
+        lambda u0: nt.newton_solve(no_root, u0, jnp.zeros(1), None, max_steps=12, throw=throw))
+    bad = run(False)(u0)
     assert int(bad.result) in (nt.MAX_STEPS, nt.DIVERGED, nt.LINESEARCH)
     assert np.all(np.isfinite(np.asarray(bad.u)))  # the last accepted iterate is kept
     with pytest.raises(Exception, match="Newton"):
-        jax.block_until_ready(
-            nt.newton_solve(no_root, u0, jnp.zeros(1), None, max_steps=12, throw=True).u)
+        jax.block_until_ready(run(True)(u0).u)
 
 
 @pytest.mark.slow

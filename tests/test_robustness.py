@@ -136,7 +136,7 @@ def test_resume_of_a_damaged_run_is_one_line(tmp_path, capsys):
 
 def test_existing_results_are_never_overwritten_silently(tmp_path, capsys):
     out = tmp_path / "run"
-    base = ["collapse", *SMALL, "--dt", "0.5", "--t-end", "1", "--out", str(out)]
+    base = ["collapse", *SMALL, "--rtol", "off", "--dt", "0.5", "--t-end", "1", "--out", str(out)]
     assert run_cli(base, capsys)[0] == 0
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     # another scene into the same folder: refused, and the folder is untouched
@@ -160,7 +160,7 @@ def test_existing_results_are_never_overwritten_silently(tmp_path, capsys):
 
 def test_resume_refuses_another_run_and_takes_only_allowed_changes(tmp_path, capsys):
     out = tmp_path / "run"
-    base = ["collapse", *SMALL, "--dt", "0.5", "--t-end", "1", "--out", str(out)]
+    base = ["collapse", *SMALL, "--rtol", "off", "--dt", "0.5", "--t-end", "1", "--out", str(out)]
     assert run_cli(base, capsys)[0] == 0
     # a flag that would change the physics is refused, naming it
     rc, _, err = run_cli(["collapse", "--resume", str(out), "--G", "0.5", "--t-end", "2"],
@@ -272,6 +272,7 @@ def test_sigint_saves_everything_and_resumes_exactly(tmp_path, uninterrupted, ca
     _same_history(_resume(out, capsys), uninterrupted)
 
 
+@pytest.mark.slow
 def test_kill_9_loses_no_more_than_the_last_checkpoint_interval(tmp_path, uninterrupted,
                                                                 capsys):
     """``kill -9`` of a run started as a user would (a new process), then ``--resume``."""
