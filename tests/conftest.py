@@ -1,4 +1,6 @@
+import atexit
 import os
+import shutil
 import tempfile
 
 import jax
@@ -18,6 +20,8 @@ os.environ.setdefault("JAXVISCO_COMPILE_CACHE", "0")
 # first process (the controller) and handed to the workers through the environment.
 if "JAXVISCO_TEST_CACHE" not in os.environ:
     os.environ["JAXVISCO_TEST_CACHE"] = tempfile.mkdtemp(prefix="jaxvisco-test-cache-")
+    # removed by the process that made it, when the session ends
+    atexit.register(shutil.rmtree, os.environ["JAXVISCO_TEST_CACHE"], ignore_errors=True)
 jax.config.update("jax_compilation_cache_dir", os.environ["JAXVISCO_TEST_CACHE"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
