@@ -25,6 +25,7 @@ kept in the returned history.
 function theorem), with memory that grows like the state size times the number of steps.
 """
 
+import functools
 import time
 
 import equinox as eqx
@@ -33,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._banded import placeholder
+from ._config import solver_jit
 from ._newton import SUCCESS, newton_solve
 from ._status import RunStatus
 
@@ -102,7 +104,7 @@ class Run(eqx.Module, strict=True):
     wall_time: float
 
 
-@eqx.filter_jit(donate="all-except-first")
+@functools.partial(solver_jit, donate="all-except-first")
 def _jitted_step(keep, fac, fresh):
     """One compiled step per (residual, options), kept by JAX's compile cache: the residual,
     ``periodic`` and ``newton_kw`` (a sorted tuple of items) in ``keep`` are static, so a

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from helpers import central_difference
 
-from jaxvisco import _bdf
+from jaxvisco import _bdf, _config
 from jaxvisco import _grid as g
 
 
@@ -211,3 +211,14 @@ def test_step_control_options_are_checked_before_compiling(bad, match):
     with pytest.raises(ValueError, match=match):
         _bdf.integrate(diffusion_residual, u0, jnp.zeros(0), None, t0=0.0, t_end=1.0, dt0=0.1,
                        rtol=1e-4, **bad)
+
+
+def test_step_compile_options_are_probed_not_assumed():
+    """The step's XLA options (the LLVM fusion emitters on the CPU) are used only where the
+    jaxlib knows them: an unknown option falls back to none instead of failing the run."""
+    assert _config._if_known({"xla_cpu_option_that_does_not_exist": True}) == {}
+    options = _config.solver_compile_options()
+    if jax.default_backend() == "cpu":
+        assert options in ({}, {"xla_cpu_use_fusion_emitters": False})
+    else:
+        assert options == {}
