@@ -8,6 +8,7 @@ import, so that nothing ever runs silently in float32.
 
 import functools
 
+import equinox as eqx
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -50,7 +51,6 @@ def _if_known(options: dict) -> dict:
 def solver_jit(fun, **jitkwargs):
     """``eqx.filter_jit(fun, **jitkwargs)`` with :func:`solver_compile_options`, built at the
     first call (the backend is known then, not at import)."""
-    import equinox as eqx
 
     @functools.cache
     def compiled():

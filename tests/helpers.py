@@ -1,4 +1,24 @@
+import contextlib
+
+import jax
 import numpy as np
+
+
+@contextlib.contextmanager
+def compilations():
+    """A list that collects the duration of every XLA compilation inside the block (a
+    ``jax.monitoring`` listener, removed on exit)."""
+    seen = []
+
+    def listen(event, duration, **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            seen.append(duration)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        yield seen
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
 
 
 def central_difference(f, x, h):

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import compilations
 
 import jaxvisco as jv
 from jaxvisco import _axisym as ax
@@ -28,15 +29,10 @@ COMPILES = []  # XLA compilations during the fixture's continuation
 @pytest.fixture(scope="module")
 def soft():
     """Continuation to G = 0.2 and 0.1 on the module's grid (reused by several tests)."""
-    def count(event, duration, **kwargs):
-        if event == "/jax/core/compile/backend_compile_duration":
-            COMPILES.append(duration)
-
-    jax.monitoring.register_event_duration_secs_listener(count)
-    try:
-        return jv.elastic_equilibrium([0.2, 0.1], n_xi=NX, n_eta=NE)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(count)
+    with compilations() as seen:
+        result = jv.elastic_equilibrium([0.2, 0.1], n_xi=NX, n_eta=NE)
+    COMPILES.extend(seen)
+    return result
 
 
 # --------------------------------------------------------------------------- operators

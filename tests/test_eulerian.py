@@ -4,10 +4,9 @@ compile reuse. Small grids; the paper's resolutions are in benchmarks/eulerian.p
 
 import json
 
-import jax
 import numpy as np
 import pytest
-from helpers import linear_growth_rate
+from helpers import compilations, linear_growth_rate
 
 import jaxvisco as jv
 from jaxvisco import _eulerian as eu
@@ -117,22 +116,19 @@ def test_energy_budget_residual_falls_as_dt_squared():
 @pytest.mark.slow
 def test_second_run_with_other_parameters_reuses_the_compiled_step():
     kw = dict(n_xi=23, n_eta=7, dt=0.2, t_end=0.6)  # a grid no other test compiles
-    compiles = []
-    jax.monitoring.register_event_duration_secs_listener(
-        lambda event, secs, **kw: compiles.append(event)
-        if event == "/jax/core/compile/backend_compile_duration" else None)
-    eu.collapse(jv.OldroydB(0.05, float("inf"), 0.5), eps=0.05, **kw)
-    first = len(compiles)
-    assert first > 0  # the listener sees compilations
-    # whole functions only (the step, the diagnostics, the initial state, the xi stencils,
-    # a few parameter checks: 8 here); with the setup and the host loop run op by op, each
-    # operation compiled on its own: 77 (commit 8f15c6d)
-    assert first <= 12, first
-    run = eu.collapse(jv.OldroydB(0.08, float("inf"), 0.7), eps=0.03, **kw)
-    assert run.status == "completed"
-    assert len(compiles) == first  # G, Oh and eps changed: nothing was compiled again
-    eu.collapse(jv.OldroydB(0.08, 3.0, 0.7), eps=0.03, **kw)  # finite lam: relaxation terms
-    assert len(compiles) > first
+    with compilations() as compiles:
+        eu.collapse(jv.OldroydB(0.05, float("inf"), 0.5), eps=0.05, **kw)
+        first = len(compiles)
+        assert first > 0  # the listener sees compilations
+        # whole functions only (the step, the diagnostics, the initial state, the xi
+        # stencils, a few parameter checks: 8 here); with the setup and the host loop run op
+        # by op, each operation compiled on its own: 77 (commit 8f15c6d)
+        assert first <= 12, first
+        run = eu.collapse(jv.OldroydB(0.08, float("inf"), 0.7), eps=0.03, **kw)
+        assert run.status == "completed"
+        assert len(compiles) == first  # G, Oh and eps changed: nothing was compiled again
+        eu.collapse(jv.OldroydB(0.08, 3.0, 0.7), eps=0.03, **kw)  # finite lam: relaxation
+        assert len(compiles) > first
 
 
 def test_cli_collapse_writes_outputs_and_resumes(tmp_path, capsys):

@@ -23,6 +23,8 @@ from jaxvisco import _threadrun
 from jaxvisco._cli import main as cli
 
 SMALL = ["--model", "oldroyd-b", "--G", "0.1", "--nxi", "21", "--neta", "7"]
+# two fixed steps: the CLI runs below share one compiled step with the resume fixture's RUN
+SHORT = [*SMALL, "--rtol", "off", "--dt", "0.5", "--t-end", "1"]
 
 
 def run_cli(argv, capsys):
@@ -136,7 +138,7 @@ def test_resume_of_a_damaged_run_is_one_line(tmp_path, capsys):
 
 def test_existing_results_are_never_overwritten_silently(tmp_path, capsys):
     out = tmp_path / "run"
-    base = ["collapse", *SMALL, "--rtol", "off", "--dt", "0.5", "--t-end", "1", "--out", str(out)]
+    base = ["collapse", *SHORT, "--out", str(out)]
     assert run_cli(base, capsys)[0] == 0
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     # another scene into the same folder: refused, and the folder is untouched
@@ -160,7 +162,7 @@ def test_existing_results_are_never_overwritten_silently(tmp_path, capsys):
 
 def test_resume_refuses_another_run_and_takes_only_allowed_changes(tmp_path, capsys):
     out = tmp_path / "run"
-    base = ["collapse", *SMALL, "--rtol", "off", "--dt", "0.5", "--t-end", "1", "--out", str(out)]
+    base = ["collapse", *SHORT, "--out", str(out)]
     assert run_cli(base, capsys)[0] == 0
     # a flag that would change the physics is refused, naming it
     rc, _, err = run_cli(["collapse", "--resume", str(out), "--G", "0.5", "--t-end", "2"],
