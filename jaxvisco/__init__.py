@@ -8,7 +8,6 @@ viscoelasticity and elasticity": an energy W(A), a relaxation law, a slip parame
 """
 
 from . import _config  # noqa: F401  (enables x64 first)
-from . import rheometry as rheometry
 from ._axisym import Thread as Thread
 from ._equilibrium import Continuation as Continuation
 from ._equilibrium import EquilibriumState as EquilibriumState
@@ -19,11 +18,6 @@ from ._eulerian import Scene as Scene
 from ._eulerian import ThreadState as ThreadState
 from ._eulerian import collapse as collapse
 from ._eulerian import collapse_fixed as collapse_fixed
-from ._fit import Experiment as Experiment
-from ._fit import FitResult as FitResult
-from ._fit import fit as fit
-from ._fit import fit_loss as fit_loss
-from ._fit import predict as predict
 from ._flowcurve import AbstractFlowCurve as AbstractFlowCurve
 from ._flowcurve import Bingham as Bingham
 from ._flowcurve import CarreauYasuda as CarreauYasuda
@@ -75,9 +69,36 @@ from ._mixed import MixedScene as MixedScene
 from ._mixed import MixedState as MixedState
 from ._mixed import collapse_mixed as collapse_mixed
 from ._mixed import collapse_mixed_fixed as collapse_mixed_fixed
-from ._spectrum import SpectrumFit as SpectrumFit
-from ._spectrum import fit_spectrum as fit_spectrum
 from ._status import NewtonResult as NewtonResult
 from ._status import RunStatus as RunStatus
 
 __version__ = "0.1.0"
+
+# Rheometry and fitting import diffrax, optimistix and optax (about 1 s): they load on first
+# use, so that a thread run (the CLI's main job) does not wait for them. name -> its module
+# (None: the submodule of that name).
+_LAZY = {
+    "Experiment": "_fit",
+    "FitResult": "_fit",
+    "SpectrumFit": "_spectrum",
+    "fit": "_fit",
+    "fit_loss": "_fit",
+    "fit_spectrum": "_spectrum",
+    "predict": "_fit",
+    "rheometry": None,
+}
+
+
+def __getattr__(name):
+    if name not in _LAZY:
+        raise AttributeError(f"module 'jaxvisco' has no attribute {name!r}")
+    import importlib
+
+    module = importlib.import_module("." + (_LAZY[name] or name), __name__)
+    value = module if _LAZY[name] is None else getattr(module, name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

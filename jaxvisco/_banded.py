@@ -183,11 +183,14 @@ class _BandLU(eqx.Module, strict=True):
 
     ``L`` is block unit-lower with ``L_{ik} = A''_{ik} A''_{kk}^{-1}``; ``U`` is block upper
     with the eliminated blocks ``A''_{kj}``; the diagonal blocks ``A''_{kk}`` are held as
-    LU factors with partial pivoting.
+    their inverses (from LU with partial pivoting): a solve is then matrix-vector products
+    only. Measured against holding the LU factors (``benchmarks/solver_core.py``): the solve
+    is 2.1x faster at 9 x 201 (b = 44) and 1.4x at 22 x 200 (b = 109), the factorization
+    9% and 18% slower, a gain wherever a factorization serves more than about 11 solves (the
+    chord iteration's 27 per factorization in the Fig. 3 run).
     """
 
-    lu: Array  # (n, b, b) packed LU of the diagonal blocks A''_kk
-    perm: Array  # (n, b) their row permutations
+    inv: Array  # (n, b, b) inverses of the diagonal blocks A''_kk
     upper: Array  # (n, 2, b, b): A''_{k,k+1}, A''_{k,k+2}
     lower: Array  # (n, 2, b, b): L_{k+1,k}, L_{k+2,k}
 
@@ -202,18 +205,18 @@ def _band_factor(bands: Array) -> _BandLU:
     def step(carry, k):
         rowk, rowk1 = carry  # row k: cols k..k+2 (3 blocks); row k+1: cols k..k+3 (4)
         lu, perm = _lu(rowk[0])
+        inv = _lu_solve(lu, perm, eye)
         row2 = A[k + 2]  # untouched so far: cols k..k+4
-        # [L1; L2] = [A''_{k+1,k}; A''_{k+2,k}] A''_kk^{-1}, one transposed solve for both
-        b = lu.shape[0]
-        L12 = _lu_solve(lu, perm, jnp.concatenate([rowk1[0], row2[0]], axis=0).T, trans=True).T
+        # [L1; L2] = [A''_{k+1,k}; A''_{k+2,k}] A''_kk^{-1}, one product for both
+        L12 = jnp.concatenate([rowk1[0], row2[0]], axis=0) @ inv
         L1, L2 = L12[:b], L12[b:]
         new_k = jnp.stack([rowk1[1] - L1 @ rowk[1], rowk1[2] - L1 @ rowk[2], rowk1[3]])
         new_k1 = jnp.stack([row2[1] - L2 @ rowk[1], row2[2] - L2 @ rowk[2], row2[3], row2[4]])
-        return (new_k, new_k1), (lu, perm, rowk[1:], jnp.stack([L1, L2]))
+        return (new_k, new_k1), (inv, rowk[1:], jnp.stack([L1, L2]))
 
     init = (A[0, HALF:], A[1, HALF - 1:])
-    _, (lu, perm, upper, lower) = jax.lax.scan(step, init, jnp.arange(n))
-    return _BandLU(lu=lu, perm=perm, upper=upper, lower=lower)
+    _, (inv, upper, lower) = jax.lax.scan(step, init, jnp.arange(n))
+    return _BandLU(inv=inv, upper=upper, lower=lower)
 
 
 def _prev(arr, k, lag, slot):
@@ -223,7 +226,7 @@ def _prev(arr, k, lag, slot):
 
 def _band_solve(F: _BandLU, rhs: Array) -> Array:
     """Solve ``A x = rhs``; rhs (n, b) or (n, b, k)."""
-    n = F.perm.shape[0]
+    n = F.inv.shape[0]
     vec = rhs.ndim == 2
     r = rhs[..., None] if vec else rhs
     zero = jnp.zeros_like(r[0])
@@ -237,8 +240,7 @@ def _band_solve(F: _BandLU, rhs: Array) -> Array:
 
     def bwd(carry, k):  # U x = z
         x1, x2 = carry  # x_{k+1}, x_{k+2}
-        v = z[k] - F.upper[k, 0] @ x1 - F.upper[k, 1] @ x2
-        x = _lu_solve(F.lu[k], F.perm[k], v)
+        x = F.inv[k] @ (z[k] - F.upper[k, 0] @ x1 - F.upper[k, 1] @ x2)
         return (x, x1), x
 
     _, x = jax.lax.scan(bwd, (zero, zero), jnp.arange(n), reverse=True)
@@ -247,7 +249,7 @@ def _band_solve(F: _BandLU, rhs: Array) -> Array:
 
 def _band_solve_transpose(F: _BandLU, rhs: Array) -> Array:
     """Solve ``A^T x = rhs`` with the same factors: ``U^T w = rhs``, then ``L^T x = w``."""
-    n = F.perm.shape[0]
+    n = F.inv.shape[0]
     vec = rhs.ndim == 2
     r = rhs[..., None] if vec else rhs
     zero = jnp.zeros_like(r[0])
@@ -256,8 +258,7 @@ def _band_solve_transpose(F: _BandLU, rhs: Array) -> Array:
         w1, w2 = carry
         U1 = _prev(F.upper, k, 1, 0)  # A''_{k-1,k}
         U2 = _prev(F.upper, k, 2, 1)  # A''_{k-2,k}
-        v = r[k] - U1.T @ w1 - U2.T @ w2
-        w = _lu_solve(F.lu[k], F.perm[k], v, trans=True)
+        w = F.inv[k].T @ (r[k] - U1.T @ w1 - U2.T @ w2)
         return (w, w1), w
 
     _, w = jax.lax.scan(fwd, (zero, zero), jnp.arange(n))

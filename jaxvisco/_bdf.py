@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _newton as nw
 from ._banded import placeholder
 from ._config import solver_jit
 from ._newton import SUCCESS, newton_solve
@@ -55,12 +56,9 @@ def _controller(err, most):
     return float(np.clip(0.9 * max(err, 1e-10) ** (-1 / 3), 0.2, most))
 
 
-def _step(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, newton_kw,
-          factors=None, fresh=True, guess=None):
-    """One BDF2 step. With ``factors`` (of an earlier step's Jacobian) Newton starts from
-    them unless ``fresh``, in which case the Jacobian is factored at the predictor first.
-    ``guess`` is Newton's starting point (default: the linear extrapolation through ``u_prev``
-    and ``u``, constant on the first step)."""
+def _system(residual, u, u_prev, g, t, dt, dt_prev, first):
+    """The step's nonlinear system ``F(u_{n+1}, g, args) = 0`` and its banded Jacobian
+    function (None where the residual has none: colouring)."""
     a0, a1, a2 = bdf2_coefficients(dt, dt_prev, first)
     t1 = t + dt
 
@@ -74,6 +72,16 @@ def _step(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, newton_
         def jac(un, gn, args):
             return residual.jacobian(rate(un), un, gn, t1, args, a0 / dt)
 
+    return F, jac
+
+
+def _step(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, newton_kw,
+          factors=None, fresh=True, guess=None):
+    """One BDF2 step. With ``factors`` (of an earlier step's Jacobian) Newton starts from
+    them unless ``fresh``, in which case the Jacobian is factored at the predictor first.
+    ``guess`` is Newton's starting point (default: the linear extrapolation through ``u_prev``
+    and ``u``, constant on the first step)."""
+    F, jac = _system(residual, u, u_prev, g, t, dt, dt_prev, first)
     if guess is None:
         w = dt / jnp.where(first, dt, dt_prev)
         guess = jnp.where(first, u, u + w * (u - u_prev))
@@ -104,19 +112,64 @@ class Run(eqx.Module, strict=True):
     wall_time: float
 
 
-@functools.partial(solver_jit, donate="all-except-first")
-def _jitted_step(keep, fac, fresh):
-    """One compiled step per (residual, options), kept by JAX's compile cache: the residual,
-    ``periodic`` and ``newton_kw`` (a sorted tuple of items) in ``keep`` are static, so a
-    second run of an equal residual (see :class:`jaxvisco._eulerian.Residual`) with other
-    ``args`` (parameter values) reuses the compiled code.
+# The host driver's step, in three programs (:func:`jaxvisco._newton.host_solve`): the
+# assembly and factorization, the start (one residual) and the iteration. ``ctx`` is
+# ``(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, options)`` with the
+# residual, ``periodic`` and the Newton options (a sorted tuple of items) static, so that a
+# second run of an equal residual (see :class:`jaxvisco._eulerian.Residual`) with other
+# ``args`` (parameter values) reuses the compiled code.
 
-    The held factors ``fac`` are donated: the step writes the factors it returns into their
-    buffers instead of copying them (0.09 GiB at 22 x 200, 0.94 GiB at 22 x 1000); measured
-    5-7% per step at 11 x 301 and 22 x 200. The caller must hold the returned factors."""
-    residual, u, up, g, t, dt, dtp, first, args, periodic, newton_kw, guess = keep
-    return _step(residual, u, up, g, t, dt, dtp, first, args, periodic, dict(newton_kw), fac,
-                 fresh, guess)
+def _context(ctx):
+    residual, u, up, g, t, dt, dtp, first, args, periodic, options = ctx
+    F, jac = _system(residual, u, up, g, t, dt, dtp, first)
+    return F, jac, g, args, periodic, nw.iteration_options(dict(options))
+
+
+@solver_jit
+def _start_program(ctx, guess, fresh):
+    F, _, g, args, _, opts = _context(ctx)
+    return nw.host_start(F, guess, g, args, max_steps=opts["max_steps"], fresh=fresh)
+
+
+@functools.partial(solver_jit, donate="all-except-first")
+def _refactor_program(ctx_s, fac):
+    """The held factors ``fac`` are donated: the new ones are written into their buffers
+    instead of beside them (0.09 GiB at 22 x 200, 0.94 GiB at 22 x 1000). The caller must
+    hold the returned factors."""
+    ctx, s = ctx_s
+    F, jac, _, args, periodic, _ = _context(ctx)
+    return nw.host_refactor(F, s, args, periodic=periodic, jacobian=jac)
+
+
+@solver_jit
+def _iterate_program(ctx, s, fac):
+    F, _, _, args, _, opts = _context(ctx)
+    return nw.host_iterate(F, s, fac, args, **opts)
+
+
+def _host_step(ctx, fac, fresh, guess) -> nw.NewtonSolution:
+    return nw.host_solve(lambda: _start_program(ctx, guess, fresh),
+                         lambda s, f: _refactor_program((ctx, s), f),
+                         lambda s, f: _iterate_program(ctx, s, f), fac,
+                         max_steps=nw.iteration_options(dict(ctx[-1]))["max_steps"])
+
+
+def _compile_side_by_side(ctx, fac, fresh, guess) -> None:
+    """Compile the step's three programs before the first step, side by side: XLA compiles
+    without holding Python's lock, so the assembly (the largest program) compiles on one core
+    while the start and the iteration are traced and compiled on the other. Each is traced
+    here in turn, largest first (tracing needs the lock), and compiled in a thread. A
+    program already compiled (in this process or JAX's persistent cache) costs a lookup."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    s = nw.example_state(ctx[1], ctx[3], max_steps=nw.iteration_options(
+        dict(ctx[-1]))["max_steps"])
+    jobs = [(_refactor_program, ((ctx, s), fac)), (_start_program, (ctx, guess, fresh)),
+            (_iterate_program, (ctx, s, fac))]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        done = [pool.submit(f.lower(*a).compile) for f, a in jobs]
+        for d in done:
+            d.result()
 
 
 def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
@@ -195,20 +248,27 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     if reuse_change is None:
         reuse_change = 0.2 if rtol is None else 0.7
     options = tuple(sorted(newton_kw.items()))
+    nw.iteration_options(newton_kw)  # unknown options fail here, before compiling
+    compiled = []
 
     def step(u, up, g, t, dt, dtp, first, args, fac, fresh, guess):
-        return _jitted_step((residual, u, up, g, t, dt, dtp, first, args, periodic, options,
-                             guess), fac, fresh)
+        ctx = (residual, u, up, g, t, dt, dtp, first, args, periodic, options)
+        if not compiled:
+            _compile_side_by_side(ctx, fac, fresh, guess)
+            compiled.append(True)
+        return _host_step(ctx, fac, fresh, guess)
 
     ts, us, gs, its, dts = [t0], [np.asarray(u0)], [np.asarray(g0)], [0], [0.0]
     nfs = [0]
     fac = placeholder(*np.shape(u0), np.shape(g0)[0], periodic=periodic,
                       dtype=jnp.asarray(u0).dtype)
     fac_coef = None  # a0/dt the held factors were computed at; None: nothing usable held
-    u, g = jnp.asarray(u0), jnp.asarray(g0)
+    # strongly typed (through numpy): a weakly typed u0 (``jnp.full(shape, 1.0)``) would give
+    # the step's programs a signature the later steps do not share (one more compile each)
+    u, g = jnp.asarray(np.asarray(u0)), jnp.asarray(np.asarray(g0))
     u_prev, t, dt, dt_prev, first = u, t0, dt0, dt0, True
     if previous is not None:
-        u_prev, dt_prev, first = jnp.asarray(previous[0]), float(previous[1]), False
+        u_prev, dt_prev, first = jnp.asarray(np.asarray(previous[0])), float(previous[1]), False
     rejected, status, message, event = 0, RunStatus.COMPLETED, f"reached t_end = {t_end}", -1
     # times as arrays: Python floats would be static under filter_jit (one compile per dt)
     f64 = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
@@ -231,7 +291,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
             w = dt / dt_prev
             pred = us[-1] if first else us[-1] + w * (us[-1] - np.asarray(u_prev))
         # ``first`` traced too: one compiled step serves the BDF1 start and the BDF2 steps
-        sol, _ = step(u, u_prev, g, f64(t), f64(dt), f64(dt_prev), jnp.asarray(first), args,
+        sol = step(u, u_prev, g, f64(t), f64(dt), f64(dt_prev), jnp.asarray(first), args,
                       fac, jnp.asarray(fresh), pred)
         # ``fac`` was donated: hold the returned factors; they belong to this step's a0/dt
         # when the step factored (at the start or inside Newton)

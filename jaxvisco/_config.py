@@ -50,7 +50,8 @@ def _if_known(options: dict) -> dict:
 
 def solver_jit(fun, **jitkwargs):
     """``eqx.filter_jit(fun, **jitkwargs)`` with :func:`solver_compile_options`, built at the
-    first call (the backend is known then, not at import)."""
+    first call (the backend is known then, not at import); ``.lower(*args)`` as for the
+    jitted function."""
 
     @functools.cache
     def compiled():
@@ -60,4 +61,5 @@ def solver_jit(fun, **jitkwargs):
     def call(*args, **kwargs):
         return compiled()(*args, **kwargs)
 
+    call.lower = lambda *args, **kwargs: compiled().lower(*args, **kwargs)
     return call

@@ -13,14 +13,17 @@ and a material evolves by ``dA/dt = L_a A + A L_a^T + f(A)/lam``.
 """
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-import diffrax
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._config import ensure_x64
 from ._material import AbstractMaterial, MultiMode
+
+if TYPE_CHECKING:  # diffrax is imported where it is used: the thread methods need this
+    import diffrax  # module's kinematics, not its ODE solves (0.7 s of import)
 
 
 def slip_velocity_gradient(L: Float[Array, "3 3"], a) -> Float[Array, "3 3"]:
@@ -76,7 +79,7 @@ class FlowSolution(eqx.Module, strict=True):
     ts: Array
     A: Array
     F: Array
-    result: diffrax.RESULTS
+    result: "diffrax.RESULTS"
     stats: dict
 
 
@@ -89,11 +92,15 @@ def default_solver():
     duration T (the explicit step is bounded by ~3 lam, so ~T/(3 lam) steps); for
     ``T / lam > 1e4`` pass ``solver=diffrax.Kvaerno4()``.
     """
+    import diffrax
+
     return diffrax.Tsit5()
 
 
 def stiff_solver():
     """Kvaerno4, L-stable ESDIRK 4(3); Kvaerno5 rejected half its steps in our tests."""
+    import diffrax
+
     return diffrax.Kvaerno4()
 
 
@@ -122,6 +129,8 @@ def solve_flow(
     :func:`default_solver`; ``rtol``/``atol`` set the PID step-size controller. Pass
     ``adjoint=diffrax.ForwardMode()`` for forward-mode derivatives (``jax.jacfwd``).
     """
+    import diffrax
+
     ensure_x64()
     ts = jnp.asarray(ts, jnp.float64)
     eye = jnp.eye(3)

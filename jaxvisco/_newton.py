@@ -22,9 +22,13 @@ afresh at the solution for this (one factorization more than ``factorizations`` 
 Newton's iterations are never differentiated.
 """
 
+import inspect
+from typing import NamedTuple
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array
 
 from . import _banded as bd
@@ -60,73 +64,104 @@ def _factor_at(fn, u, g, args, periodic, jacobian=None):
     return bd.factor(bd.assemble(fn, u, g, args, periodic=periodic))
 
 
+class _State(NamedTuple):
+    """The iteration's carry: ``k`` iterations done, the iterate ``(u, g)``, its residual
+    ``R`` and RMS ``fnorm``, ``nfac`` factorizations, ``done``, the result ``code``, the
+    residual ``hist``ory and ``need`` (factor at ``(u, g)`` before the next iteration)."""
+
+    k: Array
+    u: Array
+    g: Array
+    R: tuple
+    fnorm: Array
+    nfac: Array
+    done: Array
+    code: Array
+    hist: Array
+    need: Array
+
+
+# strongly typed counters: a weakly typed carry would make while_loop trace the body twice
+# (the body's int32 outputs differ from a weak init), and the body holds the assembly
+_i32 = lambda v: jnp.asarray(v, jnp.int32)  # noqa: E731
+
+
+def _start(fn, u0, g0, args, max_steps, nfac, need) -> _State:
+    F0 = fn(u0, g0, args)
+    return _State(_i32(0), u0, g0, F0, jnp.asarray(_rms(*F0), u0.dtype), _i32(nfac),
+                  jnp.asarray(False), _i32(MAX_STEPS),
+                  jnp.full((max_steps,), jnp.nan, u0.dtype), jnp.asarray(need, bool))
+
+
+def _running(s: _State, max_steps):
+    return (s.k < max_steps) & ~s.done
+
+
+def _iteration(fn, s: _State, fac, args, rtol, atol, ftol, chord, contraction,
+               max_halvings) -> _State:
+    """One Newton (or chord) iteration on the factors ``fac``, with backtracking."""
+    u, g, R, fnorm = s.u, s.g, s.R, s.fnorm
+    dx, dy = bd.solve(fac, -R[0], -R[1])
+    finite = jnp.all(jnp.isfinite(dx)) & jnp.all(jnp.isfinite(dy))
+
+    def trial(alpha):
+        un, gn = u + alpha * dx, g + alpha * dy
+        Rn = fn(un, gn, args)
+        return un, gn, Rn, _rms(*Rn)
+
+    # ``j`` trials so far: the full step first, then up to max_halvings halvings. The first
+    # trial runs inside the loop too, so that the residual appears once in the loop rather
+    # than twice (less for XLA to compile)
+    def ls_cond(c):
+        j, alpha, _, _, _, fn_new = c
+        shorter = ~(fn_new < (1 - 1e-4 * alpha) * fnorm) & ~(fnorm == 0)
+        return (j == 0) | ((j <= max_halvings) & shorter)
+
+    def ls_body(c):
+        j, alpha, _, _, _, _ = c
+        alpha = alpha / 2  # the first trial halves the initial 2: the full step
+        return (j + 1, alpha) + trial(alpha)
+
+    no_trial = (_i32(0), jnp.asarray(2.0, u.dtype), u, g, R, fnorm)
+    _, alpha, un, gn, Rn, fnew = jax.lax.while_loop(ls_cond, ls_body, no_trial)
+    reduced = (fnew < (1 - 1e-4 * alpha) * fnorm) | (fnorm == 0)
+    # a full step that does not reduce |F| is still taken when it is tiny (round-off)
+    step = alpha * _rms(dx, dy)
+    small = step <= atol + rtol * _rms(u, g)
+    ok = finite & jnp.isfinite(fnew)
+    accept = ok & (reduced | small)
+    u1 = jnp.where(accept, un, u)
+    g1 = jnp.where(accept, gn, g)
+    R1 = jax.tree_util.tree_map(lambda a, b: jnp.where(accept, a, b), Rn, R)
+    f1 = jnp.where(accept, fnew, fnorm)
+    converged = accept & small & (f1 <= ftol)
+    failed = ~ok | (~accept & ~small)
+    code1 = jnp.where(converged, SUCCESS, jnp.where(~ok, DIVERGED,
+                                                    jnp.where(failed, LINESEARCH, s.code)))
+    refactor = ~converged & ~failed & ((not chord) | (f1 > contraction * fnorm))
+    return _State(s.k + 1, u1, g1, R1, f1, s.nfac, converged | failed, code1,
+                  s.hist.at[s.k].set(f1), refactor)
+
+
 def _iterate(fn, u0, g0, args, periodic, rtol, atol, ftol, max_steps, chord, contraction,
              max_halvings, factors, jacobian, fresh):
-    F0 = fn(u0, g0, args)
-    f0 = _rms(*F0)
     have = factors is not None
     fac0 = factors if have else _factor_at(fn, u0, g0, args, periodic, jacobian)
-    hist0 = jnp.full((max_steps,), jnp.nan, u0.dtype)
+    s0 = _start(fn, u0, g0, args, max_steps, 0 if have else 1,
+                jnp.asarray(fresh, bool) & have)
 
-    def cond(s):
-        k, _, _, _, _, _, _, done, _, _, _ = s
-        return (k < max_steps) & ~done
-
-    def body(s):
-        k, u, g, R, fnorm, fac, nfac, done, code, hist, need = s
+    def body(c):
+        s, fac = c
         # the only place the loop factors (a refactorization decided by the last iteration,
-        # or a fresh start): one copy of the assembly in the compiled step
-        fac = jax.lax.cond(need, lambda: _factor_at(fn, u, g, args, periodic, jacobian),
+        # or a fresh start): one copy of the assembly in the compiled program
+        fac = jax.lax.cond(s.need, lambda: _factor_at(fn, s.u, s.g, args, periodic, jacobian),
                            lambda: fac)
-        nfac = nfac + need.astype(jnp.int32)
-        dx, dy = bd.solve(fac, -R[0], -R[1])
-        finite = jnp.all(jnp.isfinite(dx)) & jnp.all(jnp.isfinite(dy))
+        s = s._replace(nfac=s.nfac + s.need.astype(jnp.int32))
+        return _iteration(fn, s, fac, args, rtol, atol, ftol, chord, contraction,
+                          max_halvings), fac
 
-        def trial(alpha):
-            un, gn = u + alpha * dx, g + alpha * dy
-            Rn = fn(un, gn, args)
-            return un, gn, Rn, _rms(*Rn)
-
-        # ``j`` trials so far: the full step first, then up to max_halvings halvings. The
-        # first trial runs inside the loop too, so that the residual appears once in the
-        # compiled program rather than twice (less for XLA to compile)
-        def ls_cond(c):
-            j, alpha, _, _, _, fn_new = c
-            shorter = ~(fn_new < (1 - 1e-4 * alpha) * fnorm) & ~(fnorm == 0)
-            return (j == 0) | ((j <= max_halvings) & shorter)
-
-        def ls_body(c):
-            j, alpha, _, _, _, _ = c
-            alpha = alpha / 2  # the first trial halves the initial 2: the full step
-            return (j + 1, alpha) + trial(alpha)
-
-        no_trial = (i32(0), jnp.asarray(2.0, u.dtype), u, g, R, fnorm)
-        _, alpha, un, gn, Rn, fnew = jax.lax.while_loop(ls_cond, ls_body, no_trial)
-        reduced = (fnew < (1 - 1e-4 * alpha) * fnorm) | (fnorm == 0)
-        # a full step that does not reduce |F| is still taken when it is tiny (round-off)
-        step = alpha * _rms(dx, dy)
-        small = step <= atol + rtol * _rms(u, g)
-        ok = finite & jnp.isfinite(fnew)
-        accept = ok & (reduced | small)
-        u1 = jnp.where(accept, un, u)
-        g1 = jnp.where(accept, gn, g)
-        R1 = jax.tree_util.tree_map(lambda a, b: jnp.where(accept, a, b), Rn, R)
-        f1 = jnp.where(accept, fnew, fnorm)
-        converged = accept & small & (f1 <= ftol)
-        failed = ~ok | (~accept & ~small)
-        code1 = jnp.where(converged, SUCCESS, jnp.where(~ok, DIVERGED,
-                                                        jnp.where(failed, LINESEARCH, code)))
-        refactor = ~converged & ~failed & ((not chord) | (f1 > contraction * fnorm))
-        hist = hist.at[k].set(f1)
-        return (k + 1, u1, g1, R1, f1, fac, nfac, converged | failed, code1, hist, refactor)
-
-    # strongly typed counters: a weakly typed carry would make while_loop trace the body twice
-    # (the body's int32 outputs differ from a weak init), and the body holds the assembly
-    i32 = lambda v: jnp.asarray(v, jnp.int32)
-    init = (i32(0), u0, g0, F0, jnp.asarray(f0, u0.dtype), fac0, i32(0 if have else 1),
-            jnp.asarray(False), i32(MAX_STEPS), hist0, jnp.asarray(fresh, bool) & have)
-    k, u, g, _, _, fac, nfac, _, code, hist, _ = jax.lax.while_loop(cond, body, init)
-    return u, g, code, k, nfac, hist, fac
+    s, fac = jax.lax.while_loop(lambda c: _running(c[0], max_steps), body, (s0, fac0))
+    return s.u, s.g, s.code, s.k, s.nfac, s.hist, fac
 
 
 def newton_solve(fn, u0: Array, g0: Array, args=None, *, periodic: bool = False,
@@ -172,3 +207,69 @@ def _implicit_step(fn, u_s, g_s, args, periodic, jacobian=None):
     # directly, reverse mode transposes the same triangular solves on the same factors.
     du, dg = bd.solve(fac, R[0], R[1])
     return u_s - du, g_s - dg
+
+
+# ---- the same iteration in three compiled pieces, driven from the host
+
+_ITERATION = ("rtol", "atol", "ftol", "max_steps", "chord", "contraction", "max_halvings")
+
+
+def iteration_options(newton_kw: dict) -> dict:
+    """:func:`newton_solve`'s iteration options with its defaults, updated by ``newton_kw``
+    (``throw`` and ``implicit`` do not apply to :func:`host_solve`)."""
+    sig = inspect.signature(newton_solve).parameters
+    unknown = set(newton_kw) - set(_ITERATION) - {"throw", "implicit"}
+    if unknown:
+        raise TypeError(f"unknown Newton options {sorted(unknown)}")
+    return {k: newton_kw.get(k, sig[k].default) for k in _ITERATION}
+
+
+def host_start(fn, u0: Array, g0: Array, args, *, max_steps: int, fresh) -> _State:
+    """The state before the first iteration at ``(u0, g0)``; ``fresh`` asks for a
+    factorization there first."""
+    return _start(fn, u0, g0, args, max_steps, 0, fresh)
+
+
+def host_refactor(fn, s: _State, args, *, periodic: bool = False, jacobian=None):
+    """``(s, factors)`` with the Jacobian factored at the state's iterate."""
+    fac = _factor_at(fn, s.u, s.g, args, periodic, jacobian)
+    return s._replace(nfac=s.nfac + 1, need=jnp.asarray(False)), fac
+
+
+def host_iterate(fn, s: _State, fac, args, *, rtol, atol, ftol, max_steps, chord,
+                 contraction, max_halvings) -> _State:
+    """Iterations on the factors ``fac`` until convergence, failure, ``max_steps`` or a
+    requested refactorization (``need``)."""
+    return jax.lax.while_loop(
+        lambda s: _running(s, max_steps) & ~s.need,
+        lambda s: _iteration(fn, s, fac, args, rtol, atol, ftol, chord, contraction,
+                             max_halvings), s)
+
+
+def host_solve(start, refactor, iterate, factors, *, max_steps: int) -> NewtonSolution:
+    """:func:`newton_solve`'s iteration (same iterates, same codes) from three compiled
+    pieces: ``start() -> s`` (:func:`host_start`), ``refactor(s, fac) -> (s, fac)``
+    (:func:`host_refactor`) and ``iterate(s, fac) -> s`` (:func:`host_iterate`), with the
+    decision to refactor taken here. Compiled apart, the assembly and the iteration compile
+    side by side (:mod:`jaxvisco._bdf`); the price is one host round trip per call. Not
+    differentiable (no implicit-function step)."""
+    s, fac = start(), factors
+    while True:
+        need, done, k = jax.device_get((s.need, s.done, s.k))
+        if done or k >= max_steps:
+            break
+        if need:
+            s, fac = refactor(s, fac)
+        s = iterate(s, fac)
+    return NewtonSolution(u=s.u, g=s.g, result=s.code, iterations=s.k, factorizations=s.nfac,
+                          history=s.hist, factors=fac)
+
+
+def example_state(u: Array, g: Array, *, max_steps: int) -> _State:
+    """A :class:`_State` of zeros shaped like the iteration's at ``(u, g)``: an argument for
+    compiling the pieces ahead of their first call."""
+    dtype = np.asarray(u).dtype
+    z = lambda shape, dt=dtype: np.zeros(shape, dt)  # noqa: E731
+    return _State(z((), np.int32), z(np.shape(u)), z(np.shape(g)),
+                  (z(np.shape(u)), z(np.shape(g))), z(()), z((), np.int32), z((), bool),
+                  z((), np.int32), z((max_steps,)), z((), bool))

@@ -4,15 +4,22 @@ import jax
 import numpy as np
 
 
+class _Compiles(list):
+    def __init__(self):
+        super().__init__()
+        self.names = []
+
+
 @contextlib.contextmanager
 def compilations():
     """A list that collects the duration of every XLA compilation inside the block (a
-    ``jax.monitoring`` listener, removed on exit)."""
-    seen = []
+    ``jax.monitoring`` listener, removed on exit); its ``names`` the compiled functions'."""
+    seen = _Compiles()
 
     def listen(event, duration, **kwargs):
         if event == "/jax/core/compile/backend_compile_duration":
             seen.append(duration)
+            seen.names.append(kwargs.get("fun_name", ""))
 
     jax.monitoring.register_event_duration_secs_listener(listen)
     try:

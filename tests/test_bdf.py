@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import central_difference
+from helpers import central_difference, compilations
 
 from jaxvisco import _bdf, _config
 from jaxvisco import _grid as g
@@ -103,6 +103,24 @@ def test_reused_factors_give_the_same_solution_with_fewer_factorizations():
 def cubic_decay(u_dot, u, gl, t, k):
     """u' = -k u^3 on every node (stiff for large k u^2): u = u0 / sqrt(1 + 2 k u0^2 t)."""
     return u_dot + k * u**3 + 0.0 * g.d2_xi(u, g.Grid(5, 3)), gl
+
+
+def test_a_run_compiles_the_step_as_three_programs_once():
+    """The host driver compiles the step as three programs (factor, start, iterate), before
+    its first step and side by side; a second run of the same residual compiles none."""
+    u0 = jnp.full((7, 3), 1.0)  # a shape no other test here steps; weakly typed
+    kw = dict(t0=0.0, t_end=0.5, dt0=0.1, reuse_factors=True, newton={"chord": True})
+    with compilations() as seen:
+        # k as arrays: a Python float would be a static argument (a compile per value)
+        first = _bdf.integrate(cubic_decay, u0, jnp.zeros(0), jnp.asarray(2.0), **kw)
+        names = list(seen.names)
+        again = _bdf.integrate(cubic_decay, u0, jnp.zeros(0), jnp.asarray(3.0), **kw)
+    assert first.status == again.status == "completed"
+    for program in ("_refactor_program", "_start_program", "_iterate_program"):
+        assert sum(program in n for n in names) == 1, names
+    assert len(seen) == len(names)  # k changed: nothing compiled again
+    exact_end = 1.0 / np.sqrt(1 + 2 * 2.0 * 0.5)
+    assert float(first.u[-1][0, 0]) == pytest.approx(exact_end, rel=0.05)  # BDF2, 5 steps
 
 
 @pytest.mark.slow

@@ -215,3 +215,20 @@ def test_stress_is_differentiable_in_parameters():
     A = jnp.diag(jnp.array([2.0, 0.7, 1 / 1.4]))
     g = jax.grad(lambda G: jv.FENEP(G, 1.0, 5.0).stress(A)[0, 0])(1.0)
     assert float(g) == pytest.approx(float(jv.FENEP(1.0, 1.0, 5.0).stress(A)[0, 0]))
+
+
+def test_rheometry_and_fitting_load_on_first_use():
+    """``import jaxvisco`` leaves diffrax, optimistix and optax unloaded (a thread run does not
+    wait for them); the public names still resolve, and unknown ones raise."""
+    import subprocess
+    import sys
+
+    code = ("import sys, jaxvisco as jv; "
+            "heavy = [m for m in ('diffrax', 'optimistix', 'optax') if m in sys.modules]; "
+            "assert not heavy, heavy; "
+            "assert {'fit', 'rheometry', 'SpectrumFit'} <= set(dir(jv)); "
+            "jv.rheometry.saos; jv.fit; from jaxvisco import Experiment, fit_spectrum; "
+            "assert 'diffrax' in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True)
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        jv.nothing  # noqa: B018

@@ -57,6 +57,32 @@ def test_chord_converges_linearly_with_fewer_factorizations():
     np.testing.assert_allclose(chord.u, full.u, atol=1e-10)
 
 
+def test_host_driven_iteration_repeats_the_compiled_one():
+    """``host_solve`` (three compiled pieces, the refactor decision on the host: what the time
+    stepper runs) takes the same iterations, factorizations and iterates as the one-program
+    ``newton_solve``: the same arithmetic, compiled apart (round-off of fusion order)."""
+    kw = dict(chord=False)  # a factorization per iteration: the host's refactor path
+    one = solve(1.5, implicit=False, **kw)
+    opts = nt.iteration_options(kw)
+    u0, g0 = jnp.zeros((21, 7)), jnp.zeros(1)
+    start = jax.jit(lambda: nt.host_start(bratu, u0, g0, 1.5, max_steps=opts["max_steps"],
+                                          fresh=True))
+    refactor = jax.jit(lambda s, f: nt.host_refactor(bratu, s, 1.5))
+    iterate = jax.jit(lambda s, f: nt.host_iterate(bratu, s, f, 1.5, **opts))
+    placeholder = nt.bd.placeholder(21, 7, 1)
+    host = nt.host_solve(start, refactor, iterate, placeholder, max_steps=opts["max_steps"])
+    assert int(host.result) == int(one.result) == nt.SUCCESS
+    assert int(one.factorizations) >= 3
+    assert int(host.iterations) == int(one.iterations)
+    assert int(host.factorizations) == int(one.factorizations)
+    n = int(one.iterations)
+    np.testing.assert_allclose(np.asarray(host.history)[:n], np.asarray(one.history)[:n],
+                               rtol=1e-8, atol=1e-14)
+    np.testing.assert_allclose(host.u, one.u, rtol=0, atol=1e-12)
+    with pytest.raises(TypeError, match="unknown Newton options"):
+        nt.iteration_options({"chrod": True})
+
+
 def no_root(u, gl, args):
     """u^2 + 1 = 0 has no real root: Newton must fail, with a code, not an exception."""
     return u**2 + 1.0 + 0.0 * g.d2_xi(u, GRID), gl - 1.0
