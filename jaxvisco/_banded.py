@@ -184,10 +184,9 @@ class _BandLU(eqx.Module, strict=True):
     ``L`` is block unit-lower with ``L_{ik} = A''_{ik} A''_{kk}^{-1}``; ``U`` is block upper
     with the eliminated blocks ``A''_{kj}``; the diagonal blocks ``A''_{kk}`` are held as
     their inverses (from LU with partial pivoting): a solve is then matrix-vector products
-    only. Measured against holding the LU factors (``benchmarks/solver_core.py``): the solve
-    is 2.1x faster at 9 x 201 (b = 44) and 1.4x at 22 x 200 (b = 109), the factorization
-    9% and 18% slower, a gain wherever a factorization serves more than about 11 solves (the
-    chord iteration's 27 per factorization in the Fig. 3 run).
+    only. Measured against holding the LU factors (README, "The band solve"): the solve is
+    1.3-2.1x faster from b = 44 to 174, the factorization 6-26% slower, a gain wherever a
+    factorization serves more than 1-23 solves (the chord iteration's 27-31 on the thread).
     """
 
     inv: Array  # (n, b, b) inverses of the diagonal blocks A''_kk
