@@ -12,13 +12,18 @@ which is exact for quadratics in t on any step sequence; the first step is BDF1
 ``jacobian(u_dot, u, g, t, args, c)`` attribute (not None) that returns the banded
 ``dR/du + c dR/du_dot`` is assembled by it (``c = a0/dt``) instead of by colouring.
 
-:func:`integrate` is the run driver (host loop over jitted steps): a step whose Newton solve
-fails is rejected and retried with ``dt * shrink`` down to ``dt_min``; with ``rtol`` set, the
-local error estimate ``(2/11) |u_{n+1} - u_pred|`` (``u_pred`` the quadratic extrapolation
-through the last three accepted states, the Milne device; 2/11 is exact for constant steps)
-controls ``dt`` as well, ``dt <- dt * clip(0.9 err^(-1/3), 0.2, 2)``. ``events`` are
-predicates ``f(t, u, g) -> bool`` that stop the run. Everything computed before a stop is
-kept in the returned history.
+:func:`integrate` is the run driver, a host loop over compiled steps. Each step is Newton's
+iteration in three programs (:func:`jaxvisco._newton.host_solve`: the assembly with the
+factorization, the first residual, the iteration on held factors), the decision to refactor
+taken between them; apart, they compile side by side on two cores before the first step (the
+main job's cold launch: 22.0-23.7 s against 24.7-27.8 s for one program, README). A step
+whose Newton solve fails is rejected and retried with ``dt * shrink`` down to ``dt_min``;
+with ``rtol`` set, the local error estimate ``(2/11) |u_{n+1} - u_pred|`` (``u_pred`` the
+quadratic extrapolation through the last three accepted states, the Milne device; 2/11 is
+exact for constant steps) controls ``dt`` as well,
+``dt <- dt * clip(0.9 err^(-1/3), 0.2, 2)``. ``events`` are predicates
+``f(t, u, g) -> bool`` that stop the run. Everything computed before a stop is kept in the
+returned history.
 
 :func:`integrate_fixed` runs ``n_steps`` equal steps inside ``lax.scan`` with
 ``jax.checkpoint`` per step: differentiable end to end (each Newton solve by the implicit
@@ -193,18 +198,19 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     i.e. ``err > (0.9/hold[0])^3``); a step that fails the error test is retried with ``dt f``
     (at most ``0.9 dt``) on the same factors, a step whose Newton solve fails with ``dt shrink``.
 
-    ``newton`` holds options for :func:`newton_solve`. With ``rtol`` and ``newton_safety``, the
-    Newton tolerance follows the error tolerance unless ``newton`` sets it: the iteration
-    stops when its step is below ``newton_safety (atol + rtol |u|)`` (RMS), with no separate
-    residual test (``ftol = inf``), and the chord iteration refactors only when the residual
-    contracts by less than ``contraction = 0.7`` per iteration. It is then within
-    ``rho / (1 - rho) newton_safety`` of its limit (``rho`` the contraction), at the default
-    0.1 at most 0.23 of the local error allowed per step and usually far less (``rho`` is
-    below 0.1 on most steps): the error control, not Newton, sets the accuracy. Measured on
-    the Fig. 3 thread at rtol 1e-4: the plateau h_min moves by 2e-6 between newton_safety 0.1
-    and 0.05 or full Newton tolerances, against a time-step error of 2-4e-4, and Newton takes
-    1.7 iterations per step instead of 5.8. Fixed steps keep Newton's own tolerances (there
-    is no error estimate to tie them to).
+    ``newton`` holds the iteration options of :func:`newton_solve` (a run is not
+    differentiated: ``implicit`` and ``throw`` do not apply). With ``rtol`` and
+    ``newton_safety``, the Newton tolerance follows the error tolerance unless ``newton``
+    sets it: the iteration stops when its step is below ``newton_safety (atol + rtol |u|)``
+    (RMS), with no separate residual test (``ftol = inf``), and the chord iteration
+    refactors only when the residual contracts by less than ``contraction = 0.7`` per
+    iteration. It is then within ``rho / (1 - rho) newton_safety`` of its limit (``rho`` the
+    contraction), at the default 0.1 at most 0.23 of the local error allowed per step and
+    usually far less (``rho`` is below 0.1 on most steps): the error control, not Newton,
+    sets the accuracy. Measured on the Fig. 3 thread at rtol 1e-4: the plateau h_min moves
+    by 2e-6 between newton_safety 0.1 and 0.05 or full Newton tolerances, against a
+    time-step error of 2-4e-4, and Newton takes 1.7 iterations per step instead of 5.8.
+    Fixed steps keep Newton's own tolerances (there is no error estimate to tie them to).
 
     ``reuse_factors`` (with ``newton={"chord": True}``) starts each step's Newton iteration
     from the previous step's Jacobian factors instead of refactoring at the predictor; they

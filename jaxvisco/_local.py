@@ -161,12 +161,15 @@ def assemble(features, local, row_nodes, u_dot, u, grid: gr.Grid,
         raise ValueError(f"row_nodes must give one eta node per block row ({b}), got "
                          f"{row_nodes.shape}")
     phi = evaluate(features, u_dot, u, grid)
-    _, lin = jax.linearize(local, phi)
     names = [f.name for f in features]
 
+    # a JVP per seed, not jax.linearize once: the program is smaller (the main job's
+    # assembly traces in 1.3 s instead of 2.0 s and compiles in 5.0 s instead of 5.3; at
+    # 22 x 1000 in 4.0-4.3 s instead of 5.3-6.0) and runs as fast (58 against 64 ms at
+    # 9 x 201, 1.44 against 1.32-1.61 s at 22 x 1000), though it recomputes ``local``
     def seed(k):
-        return lin({nm: jnp.full(phi[nm].shape, (k == i).astype(u.dtype))
-                    for i, nm in enumerate(names)})
+        return jax.jvp(local, (phi,), ({nm: jnp.full(phi[nm].shape, (k == i).astype(u.dtype))
+                                         for i, nm in enumerate(names)},))[1]
 
     G = jax.lax.map(seed, jnp.arange(len(features)))  # (F, n, b): dF_r/dphi_f at row r's node
     rate = np.array([f.rate for f in features])
