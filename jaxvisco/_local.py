@@ -165,8 +165,9 @@ def assemble(features, local, row_nodes, u_dot, u, grid: gr.Grid,
 
     # a JVP per seed, not jax.linearize once: the program is smaller (the main job's
     # assembly traces in 1.3 s instead of 2.0 s and compiles in 5.0 s instead of 5.3; at
-    # 22 x 1000 in 4.0-4.3 s instead of 5.3-6.0) and runs as fast (58 against 64 ms at
-    # 9 x 201, 1.44 against 1.32-1.61 s at 22 x 1000), though it recomputes ``local``
+    # 22 x 1000 traces in 0.9-1.2 s instead of 1.5-1.9), though it recomputes ``local``:
+    # 58 against 64 ms a run at 9 x 201, 6% slower at 22 x 1000 (1.37-1.45 against
+    # 1.29-1.37 s)
     def seed(k):
         return jax.jvp(local, (phi,), ({nm: jnp.full(phi[nm].shape, (k == i).astype(u.dtype))
                                          for i, nm in enumerate(names)},))[1]
