@@ -15,8 +15,8 @@ which is exact for quadratics in t on any step sequence; the first step is BDF1
 :func:`integrate` is the run driver, a host loop over compiled steps. Each step is Newton's
 iteration in three programs (:func:`jaxvisco._newton.host_solve`: the assembly with the
 factorization, the first residual, the iteration on held factors), the decision to refactor
-taken between them; apart, they compile side by side on two cores before the first step (the
-main job's cold launch: 22.0-23.7 s against 24.7-27.8 s for one program, README). A step
+taken between them; apart, they compile side by side on two cores before the first step
+(what that and this stop's other changes gave the main job's launch: README). A step
 whose Newton solve fails is rejected and retried with ``dt * shrink`` down to ``dt_min``;
 with ``rtol`` set, the local error estimate ``(2/11) |u_{n+1} - u_pred|`` (``u_pred`` the
 quadratic extrapolation through the last three accepted states, the Milne device; 2/11 is
@@ -152,14 +152,13 @@ def _iterate_program(ctx, s, fac):
     return nw.host_iterate(F, s, fac, args, **opts)
 
 
-def _host_step(ctx, fac, fresh, guess) -> nw.NewtonSolution:
+def _host_step(ctx, fac, fresh, guess, max_steps) -> nw.NewtonSolution:
     return nw.host_solve(lambda: _start_program(ctx, guess, fresh),
                          lambda s, f: _refactor_program((ctx, s), f),
-                         lambda s, f: _iterate_program(ctx, s, f), fac,
-                         max_steps=nw.iteration_options(dict(ctx[-1]))["max_steps"])
+                         lambda s, f: _iterate_program(ctx, s, f), fac, max_steps=max_steps)
 
 
-def _compile_side_by_side(ctx, fac, fresh, guess) -> None:
+def _compile_side_by_side(ctx, fac, fresh, guess, max_steps) -> None:
     """Compile the step's three programs before the first step, side by side: XLA compiles
     without holding Python's lock, so the assembly (the largest program) compiles on one core
     while the start and the iteration are traced and compiled on the other. Each is traced
@@ -167,8 +166,7 @@ def _compile_side_by_side(ctx, fac, fresh, guess) -> None:
     program already compiled (in this process or JAX's persistent cache) costs a lookup."""
     from concurrent.futures import ThreadPoolExecutor
 
-    s = nw.example_state(ctx[1], ctx[3], max_steps=nw.iteration_options(
-        dict(ctx[-1]))["max_steps"])
+    s = nw.example_state(ctx[1], ctx[3], max_steps=max_steps)
     jobs = [(_refactor_program, ((ctx, s), fac)), (_start_program, (ctx, guess, fresh)),
             (_iterate_program, (ctx, s, fac))]
     with ThreadPoolExecutor(max_workers=2) as pool:
@@ -254,15 +252,16 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     if reuse_change is None:
         reuse_change = 0.2 if rtol is None else 0.7
     options = tuple(sorted(newton_kw.items()))
-    nw.iteration_options(newton_kw)  # unknown options fail here, before compiling
+    # unknown options fail here, before compiling
+    max_iterations = nw.iteration_options(newton_kw)["max_steps"]
     compiled = []
 
     def step(u, up, g, t, dt, dtp, first, args, fac, fresh, guess):
         ctx = (residual, u, up, g, t, dt, dtp, first, args, periodic, options)
         if not compiled:
-            _compile_side_by_side(ctx, fac, fresh, guess)
+            _compile_side_by_side(ctx, fac, fresh, guess, max_iterations)
             compiled.append(True)
-        return _host_step(ctx, fac, fresh, guess)
+        return _host_step(ctx, fac, fresh, guess, max_iterations)
 
     ts, us, gs, its, dts = [t0], [np.asarray(u0)], [np.asarray(g0)], [0], [0.0]
     nfs = [0]
