@@ -10,7 +10,7 @@ depend on everything.
 The Jacobian is held as ``bands[j, d] = dR_j / du_{j+d-2}`` (shape (n, 5, b, b)) plus the
 border ``dR/dg``, ``dRg/du``, ``dRg/dg``. It is assembled by colouring: columns with equal
 colour are at least 5 apart, so one JVP per colour and block component gives all their blocks
-without overlap (5 b products with the linearised residual, never a dense Jacobian). The
+without overlap (5 b JVPs of the residual, never a dense Jacobian). The
 border comes from ``m`` JVPs and ``m`` VJPs.
 
 The factorisation is a block LU without pivoting across blocks (partial pivoting inside each
@@ -69,17 +69,15 @@ def assemble(fn, u: Array, g: Array, args=None, *, periodic: bool = False) -> Ba
     colours = jax.lax.optimization_barrier(jnp.asarray(colours_np))
     f = lambda u, g: fn(u, g, args)
 
-    # Linearise once, then push the ncol * b seeds through the linear map one at a time
-    # (lax.map). Measured against a vmap of b full JVPs per colour: 1.67x faster at 11 x 301
-    # and 1.7x at 22 x 200, equal to round-off (the b-wide batched tangents streamed through
-    # memory; one seed's tangent stays in cache). Larger map batches (2, 4, 16) were no
-    # faster on CPU.
-    _, lin = jax.linearize(lambda u: f(u, g)[0], u)
-
+    # The ncol * b seeds one at a time (lax.map), each by its own JVP. Against a vmap of b
+    # JVPs per colour, one seed at a time was 1.7x faster at 11 x 301 and 22 x 200 (b-wide
+    # batched tangents streamed through memory). Against one jax.linearize mapped over the
+    # seeds, a JVP per seed compiles 0.5-2 s faster (equilibrium and method II residuals,
+    # 201 to 801 xi points) and assembles as fast within this machine's spread (README).
     def seed(i):
         c, k = i // b, i % b
         tu = (colours == c).astype(u.dtype)[:, None] * jax.nn.one_hot(k, b, dtype=u.dtype)[None, :]
-        return lin(tu)
+        return jax.jvp(lambda u: f(u, g)[0], (u,), (tu,))[1]
 
     Y = jax.lax.map(seed, jnp.arange(ncol * b)).reshape(ncol, b, n, b)  # (ncol, b_k, n, b_r)
     j = jnp.arange(n)[:, None]
