@@ -1,11 +1,12 @@
 """Elastic-equilibrium benchmark and convergence study (Section IV.A, Figs. 4 and 5).
 
-    python benchmarks/equilibrium.py [--parts timing convergence soft] [--out FILE]
+    python benchmarks/equilibrium.py [--parts timing convergence soft] [--timing-grids 301]
+                                     [--out FILE]
 
-- timing: the continuation 100 -> 0.1 and 100 -> 0.0119 at 11 x 301 and 11 x 2001 (which
-  fails: see the note in the JSON's messages), total wall
-  time, compile time (first solve minus the median later solve), Newton iterations per
-  continuation step, attempts and rejections, peak resident memory;
+- timing: the continuation 100 -> 0.1 and 100 -> 0.0119 at 11 x 301 and 11 x 2001
+  (``--timing-grids``: the n_xi at n_eta = 11), total wall time, compile time (first
+  solve minus the median later solve), Newton iterations per continuation step, attempts
+  and rejections, peak resident memory;
 - convergence: h_min at G = 0.1 and 0.0119 under xi refinement (101, 201, 301, 601, 1001, 2001 at
   n_eta = 11) and eta refinement (7, 9, 11, 15 at n_xi = 601), errors against the finest
   grid and the observed orders (least-squares slope of log error against log h);
@@ -94,6 +95,8 @@ def main():
     p = argparse.ArgumentParser()
     p.add_argument("--parts", nargs="+", default=["timing", "convergence", "soft"])
     p.add_argument("--out", default="benchmarks/results/equilibrium.json")
+    p.add_argument("--timing-grids", nargs="+", type=int, default=[301, 2001],
+                   help="n_xi of the timing part (n_eta = 11); 11 x 2001 takes about 25 min")
     p.add_argument("--conditioning-grids", nargs="+",
                    default=["7x301", "9x301", "11x301", "9x601", "11x601", "11x1501", "11x2001"])
     args = p.parse_args()
@@ -101,7 +104,7 @@ def main():
 
     if "timing" in args.parts:
         out["timing"] = []
-        for nx in (301, 2001):
+        for nx in args.timing_grids:
             for Gs in ([0.1], [0.0119]):
                 _, rec = run(Gs, nx, 11)
                 out["timing"].append(rec)
