@@ -482,6 +482,9 @@ def elastic_equilibrium(G: float | Sequence[float], *,
     (in r or z, units of R0) away from the predictor, which is how a solve jumps to another
     branch near the elastic Rayleigh-Plateau threshold. Below ``min_step`` the continuation stops
     with status ``"failed"`` and a message naming the last converged G, keeping every state.
+    The grid limits how soft the thread can get: on 11 x 301 (the paper's grid for Fig. 4,
+    G = 0.2 and 0.1) the continuation stalls near G = 0.0134; 11 x 601 reaches the paper's
+    G = 0.0119 (``benchmarks/results/equilibrium.json``, part ``timing``).
     A secant predictor in ln G extrapolates the last two converged states. ``guess`` (a
     state, or an unknown vector ``u`` of this grid) replaces the reference state as the first
     iterate at the first G; with ``G_start`` equal to the largest requested G it solves there
@@ -574,7 +577,9 @@ def elastic_equilibrium(G: float | Sequence[float], *,
             if step < min_step:
                 status = RunStatus.FAILED
                 msg = (f"continuation stalled below G = {G_cur:g} (last converged G; tried "
-                       f"G = {G_try:g}: {why}); {len(states)} requested state(s) saved")
+                       f"G = {G_try:g}: {why}); {len(states)} requested state(s) saved; "
+                       f"a finer n_xi (now {n_xi}) may carry it further: the stretched "
+                       f"thread holds few xi lines")
                 break
             continue
         st = _state(thread, _material_args(material, G_try, Gm), u, it, hist, wall)

@@ -229,6 +229,7 @@ def test_failed_continuation_keeps_every_converged_state():
     res = jv.elastic_equilibrium([0.5, 1e-4], n_xi=41, n_eta=7, min_step=0.1)
     assert res.status == "failed"
     assert "last converged" in res.message
+    assert "a finer n_xi (now 41)" in res.message
     last = res.path[-1].G
     assert f"{last:g}" in res.message
     assert [s.G for s in res.states] == [0.5]
