@@ -6,6 +6,10 @@ A residual in local form is ``R = F(phi(u_dot, u))``:
   block (the block columns ``cols``), maps it by a matrix in eta (Chebyshev derivative,
   interpolation, identity) and then by a stencil in xi (the value, or the FD4 first or second
   derivative with a mirror parity); a feature may be read from ``u_dot`` instead of ``u``.
+- A feature may first map its field entry by entry by a named nodewise function (``pre``,
+  supplied with the state: ``maps[pre]``), such as method II's reference coordinate
+  ``R = h0(Z) eta`` of the unknown ``Z``; its derivative then scales the feature's stencil
+  at the node it reads (``... E_f diag(g'(u_{j+d}))`` below).
 - ``F`` is *nodewise*: residual row ``r`` of column ``j`` depends on the features of column
   ``j`` at the row's eta node ``row_nodes[r]`` only, and on column features (one value per
   column, such as the surface height).
@@ -41,8 +45,10 @@ class Feature:
     """``phi = xi_op(v[:, cols] @ eta.T)`` with ``v = u`` (or ``u_dot`` when ``rate``), shape
     (n_xi, m); ``xi`` is 0, 1 or 2 (value, :func:`jaxvisco._grid.d_xi`,
     :func:`jaxvisco._grid.d2_xi` with ``parity``); ``eta`` (m, len(cols)) defaults to the
-    identity. Output ``i`` sits at eta node ``nodes[i]`` (default ``i``). A ``column`` feature
-    has one field column and one value per xi column, shape (n_xi,), seen by every row."""
+    identity. Output ``i`` sits at eta node ``nodes[i]`` (default ``i``). A ``column``
+    feature has one field column and one value per xi column, shape (n_xi,), seen by every
+    row. With ``pre``, ``v`` is first replaced by ``maps[pre](v)``, a function acting on each
+    entry alone (the maps are given to :func:`evaluate` and :func:`assemble`)."""
 
     name: str
     cols: tuple
@@ -52,12 +58,15 @@ class Feature:
     nodes: tuple | None = None
     rate: bool = False
     column: bool = False
+    pre: str | None = None
 
     def __post_init__(self):
         if self.xi not in (0, 1, 2):
             raise ValueError(f"feature {self.name}: xi must be 0, 1 or 2, got {self.xi}")
         if self.column and (len(self.cols) != 1 or self.eta is not None):
             raise ValueError(f"column feature {self.name} takes one column and no eta matrix")
+        if self.pre is not None and self.rate:
+            raise ValueError(f"feature {self.name}: a rate cannot be mapped first (pre)")
 
     @property
     def matrix(self) -> np.ndarray:
@@ -78,11 +87,14 @@ def _xi_op(v, f: Feature, grid: gr.Grid):
     return v
 
 
-def evaluate(features, u_dot, u, grid: gr.Grid) -> dict:
-    """The feature values ``{name: phi}`` of a state (see :class:`Feature`)."""
+def evaluate(features, u_dot, u, grid: gr.Grid, maps=None) -> dict:
+    """The feature values ``{name: phi}`` of a state (see :class:`Feature`); ``maps`` holds
+    the functions named by the features' ``pre``."""
     out = {}
     for f in features:
         v = (u_dot if f.rate else u)[:, np.asarray(f.cols)]
+        if f.pre is not None:
+            v = maps[f.pre](v)
         if f.column:
             out[f.name] = _xi_op(v[:, 0], f, grid)
         else:
@@ -150,17 +162,25 @@ def _fields(features, b: int) -> list:
     return fields
 
 
+def _at_neighbours(s, n: int, periodic: bool):
+    """``s[j + d - 2]`` as (n, 5, ...): zero beyond a non-periodic grid's ends."""
+    col = np.arange(n)[:, None] + np.arange(bd.WIDTH)[None, :] - bd.HALF
+    valid = np.ones_like(col, bool) if periodic else (col >= 0) & (col < n)
+    shape = valid.shape + (1,) * (s.ndim - 1)
+    return jnp.where(jnp.asarray(valid).reshape(shape), s[np.mod(col, n)], 0.0)
+
+
 def assemble(features, local, row_nodes, u_dot, u, grid: gr.Grid,
-             rate_coef) -> bd.BandedJacobian:
+             rate_coef, maps=None) -> bd.BandedJacobian:
     """The block-banded Jacobian ``dR/du + rate_coef dR/du_dot`` of ``R = local(phi)``,
-    ``phi = evaluate(features, u_dot, u, grid)``, by the chain rule (module docstring). No
-    global unknowns."""
+    ``phi = evaluate(features, u_dot, u, grid, maps)``, by the chain rule (module docstring).
+    No global unknowns."""
     n, b = u.shape
     row_nodes = np.asarray(row_nodes)
     if row_nodes.shape != (b,):
         raise ValueError(f"row_nodes must give one eta node per block row ({b}), got "
                          f"{row_nodes.shape}")
-    phi = evaluate(features, u_dot, u, grid)
+    phi = evaluate(features, u_dot, u, grid, maps)
     names = [f.name for f in features]
 
     # a JVP per seed, not jax.linearize once: the program is smaller (the main job's
@@ -177,7 +197,8 @@ def assemble(features, local, row_nodes, u_dot, u, grid: gr.Grid,
     G = G * jnp.where(jnp.asarray(rate), rate_coef, 1.0)[:, None, None]
     # Per field and xi operator, W[j, r, l] = sum_f G[f, j, r] E_f[r, l]; the field's block
     # columns of the bands are then sum_ops L[j, d] W[j, r, l].
-    op = lambda f: (f.xi, f.parity if f.xi else "even")
+    # features of a mapped field (pre) are scaled by the map's derivative at the node read
+    op = lambda f: (f.xi, f.parity if f.xi else "even", f.pre or "")
     pieces, at = [], 0
     for cols in _fields(features, b):
         if cols[0] > at:
@@ -189,7 +210,12 @@ def assemble(features, local, row_nodes, u_dot, u, grid: gr.Grid,
             E = _row_matrices([features[i] for i in idx], row_nodes)
             W = jnp.einsum("fjr,frl->jrl", G[np.array(idx)], jnp.asarray(E))
             L = jnp.asarray(_stencil(n, o[0], o[1], grid.length, grid.periodic))
-            block = block + L[:, :, None, None] * W[:, None]
+            term = L[:, :, None, None] * W[:, None]
+            if o[2]:
+                v = u[:, np.asarray(cols)]
+                slope = jax.jvp(maps[o[2]], (v,), (jnp.ones_like(v),))[1]
+                term = term * _at_neighbours(slope, n, grid.periodic)[:, :, None, :]
+            block = block + term
         pieces.append(block)
         at = cols[0] + len(cols)
     if at < b:

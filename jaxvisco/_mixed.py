@@ -50,6 +50,7 @@ import numpy as np
 
 from . import _bdf
 from . import _grid as gr
+from . import _local as lc
 from ._axisym import (
     Thread,
     column_gradient,
@@ -210,18 +211,46 @@ def _derivative_names(s):
 _D_XI, _D_ETA = _derivative_names("_x"), _derivative_names("_e")
 
 
-def make_residual(scene: MixedScene):
-    """``residual(u_dot, u, g, t, (material, eps))`` of method II for
-    :func:`jaxvisco._bdf.integrate` (see the module docstring); no global unknowns."""
+def make_local(scene: MixedScene):
+    """The residual in local form (:mod:`jaxvisco._local`): ``(features, local, row_nodes,
+    maps)`` with ``local(phi, t, (material, eps)) -> R`` nodewise in the features ``phi`` and
+    ``maps(eps)`` the nodewise map ``R = h0(Z) eta`` that the reference coordinate's features
+    read (R is differentiated as a field, FD4/Chebyshev of its nodal values, as in
+    :func:`_fields`)."""
     grid = scene.grid
     nx, ne = grid.n_xi, grid.n_eta
+    # numpy constants: the residual may be built inside a trace and cached (no tracers kept)
     eta = np.asarray(grid.eta)[None, :]
     Dp, Ep = interior_matrices(ne)
+    D1, D2 = gr.chebyshev_matrices(ne)
     end = np.zeros(nx, bool)
     end[[0, -1]] = True
     z_end = np.where(np.arange(nx) == 0, 0.0, grid.length)[:, None]
     I, S = slice(1, ne - 1), ne - 1
+    interior = tuple(range(1, ne - 1))
     polymer, solvent, upper = scene.polymer, scene.solvent, scene.upper
+    block = lambda start: tuple(range(start, start + ne))  # noqa: E731
+
+    def derivatives(name, cols, par, pre=None):
+        """A field and its first and second xi/eta derivatives (as
+        :func:`jaxvisco._axisym.field_derivatives`)."""
+        F = lambda sfx, **kw: lc.Feature(name + sfx, cols, parity=par, pre=pre, **kw)  # noqa
+        return [F(""), F("_x", xi=1), F("_e", eta=D1), F("_xx", xi=2), F("_xe", xi=1, eta=D1),
+                F("_ee", eta=D2)]
+
+    feats = (derivatives("r", block(0), "even") + derivatives("Z", block(ne), "odd")
+             + derivatives("R", block(ne), "even", pre="R")
+             + derivatives("vr", block(2 * ne), "even") + derivatives("vz", block(3 * ne), "odd"))
+    feats += [lc.Feature(f + "_t", block(c * ne), rate=True)
+              for c, f in enumerate(("r", "Z", "vr", "vz"))]
+    pc = tuple(range(4 * ne, 5 * ne - 2))
+    feats += [lc.Feature("p", pc, nodes=interior), lc.Feature("p_x", pc, xi=1, nodes=interior),
+              lc.Feature("p_e", pc, eta=Dp, nodes=interior),
+              lc.Feature("p_s", pc, eta=Ep[S:S + 1], nodes=(S,))]
+    row_nodes = np.concatenate([np.arange(ne)] * 4 + [np.arange(1, ne - 1)])
+
+    def maps(eps):
+        return {"R": lambda Z: h0_of(Z, eps)[0] * eta}
 
     def stress(q, k, material):
         """Cauchy stress (rr, rz, zz, tt) from the local values ``q = (v_r, v_r_xi,
@@ -238,30 +267,30 @@ def make_residual(scene: MixedScene):
 
     names = ("vr", "vr_x", "vr_e", "vz_x", "vz_e", "p", "r", "r_x", "r_e", "R", "R_x",
              "R_e", "Z_x", "Z_e")
+    fields = [f.name for f in feats if not f.rate and not f.name.startswith("p")]
 
-    def residual(u_dot, u, g, t, args):
+    def local(phi, t, args):
         material, eps = args
-        r, Z, vr, vz, p = scene.split(u)
-        rt, Zt, vrt, vzt, _ = scene.split(u_dot)
-        d = _fields(scene, u, eps)
-        p_x, p_e = gr.d_xi(p, grid, parity="even"), p @ Dp.T
+        d = {k: phi[k] for k in fields}
+        rt, Zt, vrt, vzt = (phi[f + "_t"] for f in ("r", "Z", "vr", "vz"))
+        p, p_x, p_e = phi["p"], phi["p_x"], phi["p_e"]
 
         # ---- eq. velocity at every node: v = x_n,t - F . X_n,t
         Finv = _inverse_gradient(d, eta)
         F = jax.vmap(jax.vmap(inverse))(Finv)
-        Rt = h0_of(Z, eps)[1] * eta * Zt
-        rel_r = rt - (F[..., 0, 0] * Rt + F[..., 0, 1] * Zt) - vr
-        rel_z = -(F[..., 1, 0] * Rt + F[..., 1, 1] * Zt) - vz
+        Rt = h0_of(d["Z"], eps)[1] * eta * Zt
+        rel_r = rt - (F[..., 0, 0] * Rt + F[..., 0, 1] * Zt) - d["vr"]
+        rel_z = -(F[..., 1, 0] * Rt + F[..., 1, 1] * Zt) - d["vz"]
 
         # ---- momentum and det F = 1 at interior nodes
-        bc = lambda a: jnp.broadcast_to(a, (nx, ne))[:, I]
+        bc = lambda a: jnp.broadcast_to(a, (nx, ne))[:, I]  # noqa: E731
         dI = {k: bc(v) for k, v in d.items()}
         dI["p"], dI["p_x"], dI["p_e"] = p, p_x, p_e
         q = jnp.stack([dI[k] for k in names], -1).reshape(-1, 14)
         q_x = jnp.stack([dI[_D_XI[k]] for k in names], -1).reshape(-1, 14)
         q_e = jnp.stack([dI[_D_ETA[k]] for k in names], -1).reshape(-1, 14)
         k = bc(eta).reshape(-1, 1)
-        st = lambda q, k: stress(q, k, material)
+        st = lambda q, k: stress(q, k, material)  # noqa: E731
         jv = jax.vmap(lambda q, k, tq: jax.jvp(st, (q, k), (tq, jnp.zeros_like(k))))
         T, T_x = jv(q, k, q_x)
         _, T_e = jv(q, k, q_e)
@@ -273,8 +302,8 @@ def make_residual(scene: MixedScene):
         T_z = T_x - sI[..., None] * T_e
         div_r = T_r[..., 0] + T_z[..., 1] + (T[..., 0] - T[..., 3]) / rI
         div_z = T_r[..., 1] + T_z[..., 2] + T[..., 1] / rI
-        wr, wz = dI["vr"] - rt[:, I], vz[:, I]
-        grad = lambda f: wr * dI[f + "_e"] / reI + wz * (dI[f + "_x"] - sI * dI[f + "_e"])
+        wr, wz = dI["vr"] - rt[:, I], dI["vz"]
+        grad = lambda f: wr * dI[f + "_e"] / reI + wz * (dI[f + "_x"] - sI * dI[f + "_e"])  # noqa
         mom_r = vrt[:, I] + grad("vr") - div_r
         mom_z = vzt[:, I] + grad("vz") - div_z
         Fi = Finv[:, I]
@@ -283,7 +312,7 @@ def make_residual(scene: MixedScene):
 
         # ---- surface: stress balance with kappa of h(xi) = r_n(xi, 1) (eq. kappa)
         dS = {k: v[:, S] for k, v in d.items()}
-        dS["p"] = p @ Ep[S]
+        dS["p"] = phi["p_s"][:, 0]
         qs = jnp.stack([dS[k] for k in names], -1)
         Ts = jax.vmap(st)(qs, jnp.ones((nx, 1)))
         h, hx, hxx = dS["r"], dS["r_x"], dS["r_xx"]
@@ -291,20 +320,55 @@ def make_residual(scene: MixedScene):
         normal, tangential = traction_balance(Ts[:, 0], Ts[:, 1], Ts[:, 1], Ts[:, 2], nvec,
                                               tvec, kappa)
 
-        R_r = jnp.concatenate([r[:, :1], rel_r[:, 1:]], axis=1)
-        R_Z = jnp.where(end[:, None], Z - z_end, rel_z)
-        R_vr = jnp.concatenate([vr[:, :1], mom_r, normal[:, None]], axis=1)
+        R_r = jnp.concatenate([d["r"][:, :1], rel_r[:, 1:]], axis=1)
+        R_Z = jnp.where(end[:, None], d["Z"] - z_end, rel_z)
+        R_vr = jnp.concatenate([d["vr"][:, :1], mom_r, normal[:, None]], axis=1)
         R_vz = jnp.concatenate([d["vz_e"][:, :1], mom_z, tangential[:, None]], axis=1)
-        R_vz = jnp.where(end[:, None], vz, R_vz)
-        return jnp.concatenate([R_r, R_Z, R_vr, R_vz, cont], axis=1), jnp.zeros((0,), u.dtype)
+        R_vz = jnp.where(end[:, None], d["vz"], R_vz)
+        return jnp.concatenate([R_r, R_Z, R_vr, R_vz, cont], axis=1)
+
+    return feats, local, row_nodes, maps
+
+
+def make_residual(scene: MixedScene):
+    """``residual(u_dot, u, g, t, (material, eps))`` of method II for
+    :func:`jaxvisco._bdf.integrate` (see the module docstring): the local form of
+    :func:`make_local` evaluated on the state; no global unknowns."""
+    feats, local, _, maps = make_local(scene)
+    grid = scene.grid
+
+    def residual(u_dot, u, g, t, args):
+        phi = lc.evaluate(feats, u_dot, u, grid, maps(args[1]))
+        return local(phi, t, args), jnp.zeros((0,), u.dtype)
 
     return residual
 
 
-def Residual(scene: MixedScene) -> SceneResidual:
+def make_jacobian(scene: MixedScene):
+    """``jacobian(u_dot, u, g, t, args, c)``: the block-banded ``dR/du + c dR/du_dot`` of
+    :func:`make_residual` by the chain rule on its local form (:func:`jaxvisco._local.assemble`)."""
+    feats, local, row_nodes, maps = make_local(scene)
+    grid = scene.grid
+
+    def jacobian(u_dot, u, g, t, args, c):
+        return lc.assemble(feats, lambda phi: local(phi, t, args), row_nodes, u_dot, u, grid,
+                           c, maps=maps(args[1]))
+
+    return jacobian
+
+
+ASSEMBLIES = ("chain", "colouring")
+
+
+def Residual(scene: MixedScene, *, assembly: str = "chain") -> SceneResidual:
     """The method II residual of a scene as a hashable callable, equal for scenes of equal
-    :meth:`MixedScene.structure` (one compiled step serves them all)."""
-    return SceneResidual(scene, make_residual)
+    :meth:`MixedScene.structure` (one compiled step serves them all). ``assembly`` picks
+    Newton's banded Jacobian: ``"chain"`` by the chain rule on the local form
+    (:func:`make_jacobian`), ``"colouring"`` by ``5 b`` JVPs of the whole residual
+    (:func:`jaxvisco._banded.assemble`). Both are exact; they agree to round-off."""
+    if assembly not in ASSEMBLIES:
+        raise ValueError(f"assembly must be one of {ASSEMBLIES}, got {assembly!r}")
+    return SceneResidual(scene, make_residual, make_jacobian if assembly == "chain" else None)
 
 
 # --------------------------------------------------------------------------- diagnostics
@@ -400,13 +464,15 @@ def collapse_mixed(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int =
                    snapshot_every: int = 50, newton: dict | None = None,
                    reuse_factors: bool = True, checkpoint=None,
                    checkpoint_every: float = 30.0, resume=None,
-                   progress=None, **run_options) -> Collapse:
+                   progress=None, assembly: str = "chain", **run_options) -> Collapse:
     """Run the thread scene from rest (eq. h0) with method II (see the module docstring):
     the same options, outputs and statuses as :func:`jaxvisco.collapse` (method I), and the
     status ``singular-map`` when the mapping of eq. mapping1 can no longer represent the
     shape: the current mesh folds (``r_eta <= 0``), the reference map stops being monotone
     (``dR_n/deta <= 0``) or the eta lines tilt beyond ``max_skew`` (``|r_xi|/r_eta``).
-    Every accepted step is kept. The default ``dt = 0.01`` is the paper's (Fig. 8)."""
+    Every accepted step is kept. The default ``dt = 0.01`` is the paper's (Fig. 8).
+    ``assembly`` (``"chain"`` or ``"colouring"``) picks how the Jacobian is built, as for
+    method I (:func:`Residual`)."""
     ensure_x64()
     for name, v in (("dt", dt), ("t_end", t_end), ("h_break", h_break), ("atol", atol),
                     ("rtol", rtol), ("dt_max", dt_max), ("max_skew", max_skew)):
@@ -425,7 +491,9 @@ def collapse_mixed(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int =
          lambda t: f"the eta lines tilt beyond |r_xi|/r_eta = {max_skew} at t = {t:.6g} "
                    f"(the mapping cannot represent the shape)"),
     ]
-    return drive(Residual(scene), scene.initial_state(), args,
+    if assembly not in ASSEMBLIES:
+        raise ValueError(f"assembly must be one of {ASSEMBLIES}, got {assembly!r}")
+    return drive(Residual(scene, assembly=assembly), scene.initial_state(), args,
                  diagnostics=lambda u, a: _diagnostics(structure, u, a),
                  describe=lambda u, hist: _diagnosis(scene, u, hist), block=scene.block,
                  columns=MIXED_HISTORY, dt=dt, t_end=t_end, dt_min=dt_min, dt_max=dt_max,

@@ -1,6 +1,7 @@
 """Jacobians by the chain rule on residuals in local form (linear features, then a nodewise
 function): against dense jax.jacfwd on a synthetic residual with every kind of feature, on
-every Eulerian scene kind, and in a whole BDF run against the coloured assembly."""
+every Eulerian and mixed (method II) scene kind, and in a whole BDF run against the coloured
+assembly."""
 
 import jax
 import jax.numpy as jnp
@@ -13,6 +14,7 @@ from jaxvisco import _bdf
 from jaxvisco import _eulerian as eu
 from jaxvisco import _grid as gr
 from jaxvisco import _local as lc
+from jaxvisco import _mixed as mx
 from jaxvisco._axisym import interior_matrices
 
 NE = 5
@@ -67,6 +69,33 @@ def test_chain_rule_jacobian_equals_dense(n, periodic):
     dense = _dense(R, u)
     rel = jnp.max(jnp.abs(bd.to_dense(J) - dense)) / jnp.max(jnp.abs(dense))
     assert float(rel) < 1e-13  # both are exact derivatives: round-off only
+
+
+def test_a_mapped_field_gets_the_maps_derivative():
+    """A feature of a nodewise map of a field (``pre``: here ``g(a) = a^3 + sin(a) eta``, as
+    method II's ``R = h0(Z) eta``) is differentiated through the map: against dense jacfwd,
+    also where the map is the only dependence on the field (b)."""
+    grid = gr.Grid(12, NE, periodic=True)
+    eta = np.asarray(grid.eta)[None, :]
+    D1, _ = gr.chebyshev_matrices(NE)
+    A = tuple(range(NE))
+    F = lc.Feature
+    feats = [F("a", A), F("g", A, pre="g"), F("g_x", A, xi=1, pre="g", parity="odd"),
+             F("g_xe", A, xi=1, eta=D1, pre="g"), F("g_xx", A, xi=2, pre="g"),
+             F("a_t", A, rate=True)]
+    maps = {"g": lambda a: a**3 + jnp.sin(a) * eta}
+    local = lambda d: (d["a_t"] + d["a"] * d["g_x"] + jnp.exp(0.1 * d["g"]) * d["g_xe"]  # noqa
+                       + d["g_xx"] / (2.0 + d["a"] ** 2))
+    rng = np.random.default_rng(6)
+    u, u_dot = (jnp.asarray(0.5 * rng.standard_normal((12, NE))) for _ in range(2))
+    c = 2.5
+    J = jax.jit(lambda u, ud: lc.assemble(feats, local, np.arange(NE), ud, u, grid, c,
+                                          maps=maps))(u, u_dot)
+    dense = _dense(lambda v: local(lc.evaluate(feats, u_dot + c * (v - u), v, grid, maps)), u)
+    rel = jnp.max(jnp.abs(bd.to_dense(J) - dense)) / jnp.max(jnp.abs(dense))
+    assert float(rel) < 1e-13
+    with pytest.raises(ValueError, match="a rate cannot be mapped"):
+        F("x", A, rate=True, pre="g")
 
 
 def test_a_residual_that_is_not_nodewise_is_not_assembled_right():
@@ -144,6 +173,51 @@ def test_bdf_steps_with_the_chain_rule_equal_the_coloured_ones():
     u0, g0 = scene.initial_state(), jnp.zeros((0,))
     runs = [_bdf.integrate(r, u0, g0, material, t0=0.0, t_end=0.3, dt0=0.05, rtol=1e-4)
             for r in (chain, coloured)]
+    assert len(runs[0].t) == len(runs[1].t) > 2
+    np.testing.assert_allclose(runs[0].t, runs[1].t, rtol=1e-12)
+    np.testing.assert_allclose(runs[0].u, runs[1].u, rtol=0, atol=1e-11)
+
+
+MIXED = {
+    "Fig. 3 (Oldroyd-B, lam = inf, Oh 0.79)": jv.OldroydB(0.0119, float("inf"), 0.79),
+    "Newtonian": jv.Newtonian(0.79),
+    "elastic solid (Oh = 0)": jv.OldroydB(0.0119, float("inf"), 0.0),
+    "lower convected (a = -1)": jv.OldroydA(0.1, float("inf"), 0.79),
+}
+
+
+@pytest.mark.parametrize("name", [n if n.startswith("Fig. 3") else
+                                  pytest.param(n, marks=pytest.mark.slow) for n in MIXED])
+def test_every_mixed_scene_has_its_jacobian_by_the_chain_rule(name):
+    """Method II's local form (R = h0(Z) eta read through a nodewise map): the chain-rule
+    Jacobian against dense jacfwd of its residual."""
+    material = MIXED[name]
+    scene = mx.MixedScene(material, n_xi=13, n_eta=5, eps=0.1)
+    rng = np.random.default_rng(7)
+    u0 = scene.initial_state()
+    u = u0 + 1e-2 * jnp.asarray(rng.standard_normal(u0.shape))
+    u_dot = 0.1 * jnp.asarray(rng.standard_normal(u0.shape))
+    res, jac = mx.make_residual(scene.structure()), mx.make_jacobian(scene.structure())
+    args, g, c = (material, jnp.asarray(0.1)), jnp.zeros((0,)), 37.0
+    J = jax.jit(lambda u, ud: jac(ud, u, g, 0.3, args, c))(u, u_dot)
+    dense = _dense(lambda v: res(u_dot + c * (v - u), v, g, 0.3, args)[0], u)
+    rel = jnp.max(jnp.abs(bd.to_dense(J) - dense)) / jnp.max(jnp.abs(dense))
+    assert float(rel) < 1e-13  # both exact derivatives: round-off only
+    with pytest.raises(ValueError, match="assembly must be one of"):
+        jv.collapse_mixed(material, n_xi=13, n_eta=5, assembly="dense")
+
+
+@pytest.mark.slow
+def test_mixed_bdf_steps_with_the_chain_rule_equal_the_coloured_ones():
+    """Adaptive method II steps to t = 0.3 with the chain-rule Jacobian and with colouring:
+    the same states to Newton's round-off."""
+    material = MIXED["Fig. 3 (Oldroyd-B, lam = inf, Oh 0.79)"]
+    scene = mx.MixedScene(material, n_xi=21, n_eta=7, eps=0.1)
+    chain, coloured = mx.Residual(scene), mx.Residual(scene, assembly="colouring")
+    assert chain.jacobian is not None and coloured.jacobian is None
+    u0, g0, args = scene.initial_state(), jnp.zeros((0,)), (material, jnp.asarray(0.1))
+    runs = [_bdf.integrate(r, u0, g0, args, t0=0.0, t_end=0.3, dt0=0.05, rtol=1e-4,
+                           error_weight=scene.error_weight()) for r in (chain, coloured)]
     assert len(runs[0].t) == len(runs[1].t) > 2
     np.testing.assert_allclose(runs[0].t, runs[1].t, rtol=1e-12)
     np.testing.assert_allclose(runs[0].u, runs[1].u, rtol=0, atol=1e-11)
