@@ -35,6 +35,10 @@ Contract:
   ``h(z_n(xi, 1, t), t) = r_n(xi, 1, t)`` (eq. kappa); at the mirror ends ``v_z = 0`` and
   ``Z_n = z`` (mirror planes are material planes).
 - Initial state: the reference at rest, ``r_n = h0(xi) eta``, ``Z_n = xi`` (eq. h0).
+- Jacobian: the residual is written in local form (:func:`make_local`, :mod:`jaxvisco._local`)
+  and its banded Jacobian built by the chain rule; ``R_n = h0(Z_n) eta`` is differentiated
+  as a field (FD4/Chebyshev of its nodal values), so its features read a nodewise map of
+  ``Z_n`` (``Feature(pre=...)``). ``assembly="colouring"`` keeps the coloured assembly.
 - The residual's parameters are ``(material, eps)``: ``eps`` enters through the closure.
   Only lam = inf with ``a = +-1`` (or a Newtonian liquid) is carried: the map is the
   elastic memory. A finite lam would need the conformation as a further field advected with
