@@ -394,15 +394,17 @@ def linearise(scene: Scene, u, material):
     """``(K, M)``, the block-banded Jacobians ``dR/du`` and ``dR/du_dot`` of the scene's
     residual at the state ``u`` with ``u_dot = 0``: the semi-discrete system linearised about
     a rest state is ``M du/dt + K du = 0``, and its modes ``exp(s t) v`` solve
-    ``(K + s M) v = 0``."""
-    from . import _banded as bd
+    ``(K + s M) v = 0``. Both by the chain rule on the local form (:func:`make_local`)."""
+    return _linearise(scene.structure(), jnp.asarray(u), material)
 
-    res = Residual(scene)
-    u = jnp.asarray(u)
-    g = jnp.zeros((0,), u.dtype)
+
+@eqx.filter_jit
+def _linearise(scene: Scene, u, material):
+    feats, local, row_nodes = make_local(scene)
     zero = jnp.zeros_like(u)
-    K = bd.assemble(lambda v, g, a: res(zero, v, g, 0.0, a), u, g, material)
-    M = bd.assemble(lambda v, g, a: res(v, u, g, 0.0, a), zero, g, material)
+    R = lambda phi: local(phi, 0.0, material)  # noqa: E731
+    K = lc.assemble(feats, R, row_nodes, zero, u, scene.grid, 0.0)
+    M = lc.assemble(feats, R, row_nodes, zero, u, scene.grid, 1.0, state_coef=0.0)
     return K, M
 
 

@@ -171,10 +171,10 @@ def _at_neighbours(s, n: int, periodic: bool):
 
 
 def assemble(features, local, row_nodes, u_dot, u, grid: gr.Grid,
-             rate_coef, maps=None) -> bd.BandedJacobian:
-    """The block-banded Jacobian ``dR/du + rate_coef dR/du_dot`` of ``R = local(phi)``,
-    ``phi = evaluate(features, u_dot, u, grid, maps)``, by the chain rule (module docstring).
-    No global unknowns."""
+             rate_coef, maps=None, *, state_coef=1.0) -> bd.BandedJacobian:
+    """The block-banded Jacobian ``state_coef dR/du + rate_coef dR/du_dot`` of
+    ``R = local(phi)``, ``phi = evaluate(features, u_dot, u, grid, maps)``, by the chain rule
+    (module docstring); ``state_coef = 0`` gives ``dR/du_dot`` alone. No global unknowns."""
     n, b = u.shape
     row_nodes = np.asarray(row_nodes)
     if row_nodes.shape != (b,):
@@ -194,7 +194,7 @@ def assemble(features, local, row_nodes, u_dot, u, grid: gr.Grid,
 
     G = jax.lax.map(seed, jnp.arange(len(features)))  # (F, n, b): dF_r/dphi_f at row r's node
     rate = np.array([f.rate for f in features])
-    G = G * jnp.where(jnp.asarray(rate), rate_coef, 1.0)[:, None, None]
+    G = G * jnp.where(jnp.asarray(rate), rate_coef, state_coef)[:, None, None]
     # Per field and xi operator, W[j, r, l] = sum_f G[f, j, r] E_f[r, l]; the field's block
     # columns of the bands are then sum_ops L[j, d] W[j, r, l].
     # features of a mapped field (pre) are scaled by the map's derivative at the node read

@@ -221,3 +221,20 @@ def test_mixed_bdf_steps_with_the_chain_rule_equal_the_coloured_ones():
     assert len(runs[0].t) == len(runs[1].t) > 2
     np.testing.assert_allclose(runs[0].t, runs[1].t, rtol=1e-12)
     np.testing.assert_allclose(runs[0].u, runs[1].u, rtol=0, atol=1e-11)
+
+
+def test_linearise_by_the_chain_rule_equals_colouring():
+    """``linearise`` (K = dR/du, M = dR/du_dot at rest, for the rest-state spectrum) by the
+    chain rule with ``state_coef = 0`` for M: equal to the coloured Jacobians of the residual
+    (round-off)."""
+    material = jv.OldroydB(0.0119, float("inf"), 0.79)
+    scene = eu.Scene(material, n_xi=11, n_eta=5, eps=0.1)
+    u = scene.initial_state(0.1)
+    u = u + 0.01 * jnp.asarray(np.random.default_rng(8).standard_normal(u.shape))
+    K, M = eu.linearise(scene, u, material)
+    res, g, zero = eu.Residual(scene), jnp.zeros((0,)), jnp.zeros_like(u)
+    Kc, Mc = jax.jit(lambda u: (
+        bd.assemble(lambda v, g, a: res(zero, v, g, 0.0, a), u, g, material).bands,
+        bd.assemble(lambda v, g, a: res(v, u, g, 0.0, a), zero, g, material).bands))(u)
+    for J, ref in ((K.bands, Kc), (M.bands, Mc)):
+        assert float(jnp.max(jnp.abs(J - ref)) / jnp.max(jnp.abs(ref))) < 1e-13
