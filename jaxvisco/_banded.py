@@ -139,12 +139,19 @@ def coo(J: BandedJacobian) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
 
 
+def neighbours(x: Array, periodic: bool) -> Array:
+    """``x[j + d - 2]`` for ``d = 0..4`` as (n, 5, ...): the columns each band block of row
+    ``j`` multiplies, zero beyond a non-periodic grid's ends."""
+    n = x.shape[0]
+    cols = np.arange(n)[:, None] + np.arange(WIDTH)[None, :] - HALF
+    valid = np.ones_like(cols, bool) if periodic else (cols >= 0) & (cols < n)
+    valid = valid.reshape(valid.shape + (1,) * (x.ndim - 1))
+    return jnp.where(jnp.asarray(valid), x[np.mod(cols, n)], 0.0)
+
+
 def matvec(J: BandedJacobian, x: Array, y: Array) -> tuple[Array, Array]:
     """``J @ (x, y)`` with ``x`` (n, b), ``y`` (m,)."""
-    n = x.shape[0]
-    cols = jnp.arange(n)[:, None] + jnp.arange(WIDTH)[None, :] - HALF
-    valid = jnp.ones_like(cols, bool) if J.periodic else (cols >= 0) & (cols < n)
-    xs = jnp.where(valid[..., None], x[jnp.mod(cols, n)], 0.0)  # (n, 5, b)
+    xs = neighbours(x, J.periodic)  # (n, 5, b)
     R = jnp.einsum("jdrk,jdk->jr", J.bands, xs) + J.ug @ y
     Rg = jnp.einsum("mjb,jb->m", J.gu, x) + J.gg @ y
     return R, Rg

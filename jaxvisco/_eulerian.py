@@ -402,7 +402,7 @@ def linearise(scene: Scene, u, material):
 def _linearise(scene: Scene, u, material):
     feats, local, row_nodes = make_local(scene)
     zero = jnp.zeros_like(u)
-    R = lambda phi: local(phi, 0.0, material)  # noqa: E731
+    R = lambda phi: local(phi, 0.0, material)
     K = lc.assemble(feats, R, row_nodes, zero, u, scene.grid, 0.0)
     M = lc.assemble(feats, R, row_nodes, zero, u, scene.grid, 1.0, state_coef=0.0)
     return K, M

@@ -162,14 +162,6 @@ def _fields(features, b: int) -> list:
     return fields
 
 
-def _at_neighbours(s, n: int, periodic: bool):
-    """``s[j + d - 2]`` as (n, 5, ...): zero beyond a non-periodic grid's ends."""
-    col = np.arange(n)[:, None] + np.arange(bd.WIDTH)[None, :] - bd.HALF
-    valid = np.ones_like(col, bool) if periodic else (col >= 0) & (col < n)
-    shape = valid.shape + (1,) * (s.ndim - 1)
-    return jnp.where(jnp.asarray(valid).reshape(shape), s[np.mod(col, n)], 0.0)
-
-
 def assemble(features, local, row_nodes, u_dot, u, grid: gr.Grid,
              rate_coef, maps=None, *, state_coef=1.0) -> bd.BandedJacobian:
     """The block-banded Jacobian ``state_coef dR/du + rate_coef dR/du_dot`` of
@@ -205,6 +197,11 @@ def assemble(features, local, row_nodes, u_dot, u, grid: gr.Grid,
             pieces.append(jnp.zeros((n, bd.WIDTH, b, cols[0] - at), u.dtype))
         block = 0.0
         mine = [i for i, f in enumerate(features) if tuple(f.cols) == cols]
+        v = u[:, np.asarray(cols)]
+        # the maps' derivatives at the columns each stencil reads: (n, 5, len(cols))
+        slopes = {pre: bd.neighbours(jax.jvp(maps[pre], (v,), (jnp.ones_like(v),))[1],
+                                     grid.periodic)
+                  for pre in {features[i].pre for i in mine} - {None}}
         for o in sorted({op(features[i]) for i in mine}):
             idx = [i for i in mine if op(features[i]) == o]
             E = _row_matrices([features[i] for i in idx], row_nodes)
@@ -212,9 +209,7 @@ def assemble(features, local, row_nodes, u_dot, u, grid: gr.Grid,
             L = jnp.asarray(_stencil(n, o[0], o[1], grid.length, grid.periodic))
             term = L[:, :, None, None] * W[:, None]
             if o[2]:
-                v = u[:, np.asarray(cols)]
-                slope = jax.jvp(maps[o[2]], (v,), (jnp.ones_like(v),))[1]
-                term = term * _at_neighbours(slope, n, grid.periodic)[:, :, None, :]
+                term = term * slopes[o[2]][:, :, None, :]
             block = block + term
         pieces.append(block)
         at = cols[0] + len(cols)

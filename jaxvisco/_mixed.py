@@ -233,12 +233,12 @@ def make_local(scene: MixedScene):
     I, S = slice(1, ne - 1), ne - 1
     interior = tuple(range(1, ne - 1))
     polymer, solvent, upper = scene.polymer, scene.solvent, scene.upper
-    block = lambda start: tuple(range(start, start + ne))  # noqa: E731
+    block = lambda start: tuple(range(start, start + ne))
 
     def derivatives(name, cols, par, pre=None):
         """A field and its first and second xi/eta derivatives (as
         :func:`jaxvisco._axisym.field_derivatives`)."""
-        F = lambda sfx, **kw: lc.Feature(name + sfx, cols, parity=par, pre=pre, **kw)  # noqa
+        F = lambda sfx, **kw: lc.Feature(name + sfx, cols, parity=par, pre=pre, **kw)
         return [F(""), F("_x", xi=1), F("_e", eta=D1), F("_xx", xi=2), F("_xe", xi=1, eta=D1),
                 F("_ee", eta=D2)]
 
@@ -287,14 +287,14 @@ def make_local(scene: MixedScene):
         rel_z = -(F[..., 1, 0] * Rt + F[..., 1, 1] * Zt) - d["vz"]
 
         # ---- momentum and det F = 1 at interior nodes
-        bc = lambda a: jnp.broadcast_to(a, (nx, ne))[:, I]  # noqa: E731
+        bc = lambda a: jnp.broadcast_to(a, (nx, ne))[:, I]
         dI = {k: bc(v) for k, v in d.items()}
         dI["p"], dI["p_x"], dI["p_e"] = p, p_x, p_e
         q = jnp.stack([dI[k] for k in names], -1).reshape(-1, 14)
         q_x = jnp.stack([dI[_D_XI[k]] for k in names], -1).reshape(-1, 14)
         q_e = jnp.stack([dI[_D_ETA[k]] for k in names], -1).reshape(-1, 14)
         k = bc(eta).reshape(-1, 1)
-        st = lambda q, k: stress(q, k, material)  # noqa: E731
+        st = lambda q, k: stress(q, k, material)
         jv = jax.vmap(lambda q, k, tq: jax.jvp(st, (q, k), (tq, jnp.zeros_like(k))))
         T, T_x = jv(q, k, q_x)
         _, T_e = jv(q, k, q_e)
@@ -307,7 +307,7 @@ def make_local(scene: MixedScene):
         div_r = T_r[..., 0] + T_z[..., 1] + (T[..., 0] - T[..., 3]) / rI
         div_z = T_r[..., 1] + T_z[..., 2] + T[..., 1] / rI
         wr, wz = dI["vr"] - rt[:, I], dI["vz"]
-        grad = lambda f: wr * dI[f + "_e"] / reI + wz * (dI[f + "_x"] - sI * dI[f + "_e"])  # noqa
+        grad = lambda f: wr * dI[f + "_e"] / reI + wz * (dI[f + "_x"] - sI * dI[f + "_e"])
         mom_r = vrt[:, I] + grad("vr") - div_r
         mom_z = vzt[:, I] + grad("vz") - div_z
         Fi = Finv[:, I]
@@ -495,8 +495,6 @@ def collapse_mixed(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int =
          lambda t: f"the eta lines tilt beyond |r_xi|/r_eta = {max_skew} at t = {t:.6g} "
                    f"(the mapping cannot represent the shape)"),
     ]
-    if assembly not in ASSEMBLIES:
-        raise ValueError(f"assembly must be one of {ASSEMBLIES}, got {assembly!r}")
     return drive(Residual(scene, assembly=assembly), scene.initial_state(), args,
                  diagnostics=lambda u, a: _diagnostics(structure, u, a),
                  describe=lambda u, hist: _diagnosis(scene, u, hist), block=scene.block,

@@ -84,7 +84,7 @@ def test_a_mapped_field_gets_the_maps_derivative():
              F("g_xe", A, xi=1, eta=D1, pre="g"), F("g_xx", A, xi=2, pre="g"),
              F("a_t", A, rate=True)]
     maps = {"g": lambda a: a**3 + jnp.sin(a) * eta}
-    local = lambda d: (d["a_t"] + d["a"] * d["g_x"] + jnp.exp(0.1 * d["g"]) * d["g_xe"]  # noqa
+    local = lambda d: (d["a_t"] + d["a"] * d["g_x"] + jnp.exp(0.1 * d["g"]) * d["g_xe"]
                        + d["g_xx"] / (2.0 + d["a"] ** 2))
     rng = np.random.default_rng(6)
     u, u_dot = (jnp.asarray(0.5 * rng.standard_normal((12, NE))) for _ in range(2))
