@@ -12,6 +12,10 @@ For each size, in one process and on the same matrix:
   in the natural column order, which keeps the band; its default COLAMD order only on the
   smallest grid, where it is already 20x slower) and LAPACK's banded ``dgbtrf``/``dgbtrs`` on
   the scalar band form;
+- factor time of the same scan with BLAS on one thread, and of the two-ended factorization
+  (``jaxvisco._banded.factor_parallel``: top and bottom swept towards the middle as two
+  programs side by side, the thread step's default on a CPU with two cores), against
+  ``dgbtrf`` at its better thread count;
 - factor and solve time of the partitioned factorization (``method="partitioned"``, the
   default on an accelerator: about sqrt(n) interiors factored as one batched scan) on the
   same matrix and device, and its agreement with the scan LU;
@@ -27,6 +31,7 @@ import argparse
 import platform
 import statistics
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
@@ -142,6 +147,23 @@ def bench(n_eta, n_xi, dense_limit_bytes, splu_limit):
     F = fac(J)
     _, rec["solve_s"] = timed(lambda: sol(F, rhs), repeats=3)
     x = sol(F, rhs)
+    # the same with BLAS on one thread (what a thread run's refactorization uses)
+    with bd.single_threaded_blas():
+        _, rec["factor_blas1_s"] = timed(lambda: fac(J), repeats=3)
+    # the thread step's default on a CPU with two cores: the two-ended factor, its two
+    # sweeps side by side on two threads (each donating the factors of the call before)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        held = [bd.factor_parallel(J, pool)]
+
+        def two_ended():
+            held[0] = bd.factor_parallel(J, pool, old=held[0])
+            return held[0]
+
+        _, rec["factor_two_ended_s"] = timed(two_ended, repeats=3)
+        F2 = held[0]
+    x2 = sol(F2, rhs)
+    rec["two_ended_agrees"] = float(jnp.max(jnp.abs(x2 - x)) / jnp.max(jnp.abs(x)))
+    _, rec["solve_two_ended_s"] = timed(lambda: sol(F2, rhs), repeats=3)
     # the accelerator factorization (default on a GPU) on the same matrix, on this device
     fac_p = jax.jit(lambda J: bd.factor(J, method="partitioned"))
     _, rec["factor_partitioned_s"] = timed(lambda: fac_p(J), repeats=3)
@@ -189,6 +211,8 @@ def bench(n_eta, n_xi, dense_limit_bytes, splu_limit):
     dgbtrf, dgbtrs = sla.lapack.dgbtrf, sla.lapack.dgbtrs
     rec["lapack_band_factor_s"], (lub, piv, info) = numpy_timed(
         lambda: dgbtrf(ab, kl, ku, m=N, n=N))
+    with bd.single_threaded_blas():
+        rec["lapack_band_factor_blas1_s"], _ = numpy_timed(lambda: dgbtrf(ab, kl, ku, m=N, n=N))
     rec["lapack_band_solve_s"], (xb, info2) = numpy_timed(lambda: dgbtrs(lub, kl, ku, r, piv))
     rec["lapack_agrees"] = float(np.max(np.abs(xb - xs)) / np.max(np.abs(xs)))
     # normwise backward errors |A x - b| / (|A| |x| + |b|) (inf-norms): the measure of a
@@ -203,6 +227,10 @@ def bench(n_eta, n_xi, dense_limit_bytes, splu_limit):
     rec["lapack_backward_error"] = backward(xb)
     rec["partitioned_backward_error"] = backward(np.asarray(sol(Fp, rhs)).ravel())
     rec["factor_speedup_vs_lapack_band"] = rec["lapack_band_factor_s"] / rec["factor_s"]
+    # against dgbtrf at its better thread count (OpenBLAS threads help it, unlike the scan)
+    best = min(rec["lapack_band_factor_s"], rec["lapack_band_factor_blas1_s"])
+    rec["two_ended_speedup_vs_lapack_band"] = best / rec["factor_two_ended_s"]
+    rec["two_ended_speedup_vs_scan"] = rec["factor_s"] / rec["factor_two_ended_s"]
     if rec["dense_jacfwd_s"]:
         rec["assembly_speedup_vs_dense"] = rec["dense_jacfwd_s"] / rec["assemble_s"]
     rec["peak_rss_gib"] = peak_gib()
@@ -235,7 +263,12 @@ def main():
         print(f"{rec['grid']:>8}  b={b:3d}  compile {rec['compile_s']:6.1f}s  "
               f"assemble {rec['assemble_s']*1e3:8.1f}ms  factor {rec['factor_s']*1e3:8.1f}ms "
               f"(splu {fmt(rec['splu_factor_s'])}, band LAPACK "
-              f"{rec['lapack_band_factor_s']*1e3:8.1f})  solve {rec['solve_s']*1e3:6.1f}ms "
+              f"{rec['lapack_band_factor_s']*1e3:8.1f}, one thread "
+              f"{rec['lapack_band_factor_blas1_s']*1e3:.1f}; scan with BLAS on one thread "
+              f"{rec['factor_blas1_s']*1e3:.1f}; two-ended side by side "
+              f"{rec['factor_two_ended_s']*1e3:.1f}ms = "
+              f"{rec['two_ended_speedup_vs_lapack_band']:.2f}x dgbtrf, agrees "
+              f"{rec['two_ended_agrees']:.1e})  solve {rec['solve_s']*1e3:6.1f}ms "
               f"(splu {fmt(rec['splu_solve_s'])})  {rec['factor_gflops']:5.1f} GFLOP/s = "
               f"{rec['fraction_of_matmul_block']:.2f} of matmul(b), "
               f"{rec['fraction_of_matmul_2000']:.2f} of matmul(2000)  "

@@ -18,12 +18,17 @@ diagonal block), as a ``lax.scan`` over columns; global unknowns and, when perio
 columns (which carry the wrap-around corners) form a border eliminated by a Schur complement.
 """
 
+import contextlib
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.lax import linalg as lax_linalg
 from jaxtyping import Array
+
+from ._config import solver_jit
 
 HALF = 2  # stencil half-width in columns
 WIDTH = 2 * HALF + 1
@@ -199,12 +204,13 @@ class _BandLU(eqx.Module, strict=True):
     lower: Array  # (n, 2, b, b): L_{k+1,k}, L_{k+2,k}
 
 
-def _band_factor(bands: Array) -> _BandLU:
-    n, _, b, _ = bands.shape
-    eye = jnp.eye(b, dtype=bands.dtype)
-    # two padding rows with identity diagonals keep the scan uniform at the end
-    pad = jnp.zeros((2, WIDTH, b, b), bands.dtype).at[:, HALF].set(eye)
-    A = jnp.concatenate([bands, pad], axis=0)
+def _sweep(A: Array, init, steps: int):
+    """``steps`` block LU steps on the band rows ``A`` from column 0 (``A`` needs
+    ``steps + 2`` rows; ``init`` holds rows 0 and 1 from their diagonal on). Returns the
+    factors of those columns and the carry: rows ``steps`` and ``steps + 1`` updated by the
+    elimination (3 and 4 blocks from column ``steps``)."""
+    b = A.shape[-1]
+    eye = jnp.eye(b, dtype=A.dtype)
 
     def step(carry, k):
         rowk, rowk1 = carry  # row k: cols k..k+2 (3 blocks); row k+1: cols k..k+3 (4)
@@ -218,9 +224,21 @@ def _band_factor(bands: Array) -> _BandLU:
         new_k1 = jnp.stack([row2[1] - L2 @ rowk[1], row2[2] - L2 @ rowk[2], row2[3], row2[4]])
         return (new_k, new_k1), (inv, rowk[1:], jnp.stack([L1, L2]))
 
-    init = (A[0, HALF:], A[1, HALF - 1:])
-    _, (inv, upper, lower) = jax.lax.scan(step, init, jnp.arange(n))
-    return _BandLU(inv=inv, upper=upper, lower=lower)
+    carry, (inv, upper, lower) = jax.lax.scan(step, init, jnp.arange(steps))
+    return _BandLU(inv=inv, upper=upper, lower=lower), carry
+
+
+def _first_rows(A: Array):
+    return A[0, HALF:], A[1, HALF - 1:]
+
+
+def _band_factor(bands: Array) -> _BandLU:
+    n, _, b, _ = bands.shape
+    eye = jnp.eye(b, dtype=bands.dtype)
+    # two padding rows with identity diagonals keep the scan uniform at the end
+    pad = jnp.zeros((2, WIDTH, b, b), bands.dtype).at[:, HALF].set(eye)
+    A = jnp.concatenate([bands, pad], axis=0)
+    return _sweep(A, _first_rows(A), n)[0]
 
 
 def _prev(arr, k, lag, slot):
@@ -228,34 +246,34 @@ def _prev(arr, k, lag, slot):
     return jnp.where(k >= lag, arr[jnp.maximum(k - lag, 0), slot], 0.0)
 
 
-def _band_solve(F: _BandLU, rhs: Array) -> Array:
-    """Solve ``A x = rhs``; rhs (n, b) or (n, b, k)."""
-    n = F.inv.shape[0]
-    vec = rhs.ndim == 2
-    r = rhs[..., None] if vec else rhs
+def _l_solve(F: _BandLU, r: Array) -> Array:
+    """``L z = r`` over ``F``'s columns; r (n, b, k)."""
     zero = jnp.zeros_like(r[0])
 
-    def fwd(carry, k):  # L z = r
+    def fwd(carry, k):
         z1, z2 = carry  # z_{k-1}, z_{k-2}
         z = r[k] - _prev(F.lower, k, 1, 0) @ z1 - _prev(F.lower, k, 2, 1) @ z2
         return (z, z1), z
 
-    _, z = jax.lax.scan(fwd, (zero, zero), jnp.arange(n))
+    return jax.lax.scan(fwd, (zero, zero), jnp.arange(r.shape[0]))[1]
 
-    def bwd(carry, k):  # U x = z
+
+def _u_solve(F: _BandLU, z: Array, after=None) -> Array:
+    """``U x = z``, with ``after = (x_n, x_{n+1})`` the values past the last column that the
+    last two rows couple to (zero without)."""
+    zero = jnp.zeros_like(z[0])
+
+    def bwd(carry, k):
         x1, x2 = carry  # x_{k+1}, x_{k+2}
         x = F.inv[k] @ (z[k] - F.upper[k, 0] @ x1 - F.upper[k, 1] @ x2)
         return (x, x1), x
 
-    _, x = jax.lax.scan(bwd, (zero, zero), jnp.arange(n), reverse=True)
-    return x[..., 0] if vec else x
+    init = (zero, zero) if after is None else after
+    return jax.lax.scan(bwd, init, jnp.arange(z.shape[0]), reverse=True)[1]
 
 
-def _band_solve_transpose(F: _BandLU, rhs: Array) -> Array:
-    """Solve ``A^T x = rhs`` with the same factors: ``U^T w = rhs``, then ``L^T x = w``."""
-    n = F.inv.shape[0]
-    vec = rhs.ndim == 2
-    r = rhs[..., None] if vec else rhs
+def _ut_solve(F: _BandLU, r: Array) -> Array:
+    """``U^T w = r``."""
     zero = jnp.zeros_like(r[0])
 
     def fwd(carry, k):
@@ -265,15 +283,138 @@ def _band_solve_transpose(F: _BandLU, rhs: Array) -> Array:
         w = F.inv[k].T @ (r[k] - U1.T @ w1 - U2.T @ w2)
         return (w, w1), w
 
-    _, w = jax.lax.scan(fwd, (zero, zero), jnp.arange(n))
+    return jax.lax.scan(fwd, (zero, zero), jnp.arange(r.shape[0]))[1]
+
+
+def _lt_solve(F: _BandLU, w: Array, after=None) -> Array:
+    """``L^T x = w``, with ``after`` as in :func:`_u_solve`."""
+    zero = jnp.zeros_like(w[0])
 
     def bwd(carry, k):
         x1, x2 = carry
         x = w[k] - F.lower[k, 0].T @ x1 - F.lower[k, 1].T @ x2
         return (x, x1), x
 
-    _, x = jax.lax.scan(bwd, (zero, zero), jnp.arange(n), reverse=True)
-    return x[..., 0] if vec else x
+    init = (zero, zero) if after is None else after
+    return jax.lax.scan(bwd, init, jnp.arange(w.shape[0]), reverse=True)[1]
+
+
+def _columns(fn):
+    """``fn`` on a right-hand side (n, b, k), also taking one of shape (n, b)."""
+    def wrapped(F, rhs):
+        vec = rhs.ndim == 2
+        x = fn(F, rhs[..., None] if vec else rhs)
+        return x[..., 0] if vec else x
+    return wrapped
+
+
+@_columns
+def _band_solve(F: _BandLU, r: Array) -> Array:
+    """Solve ``A x = rhs``; rhs (n, b) or (n, b, k)."""
+    return _u_solve(F, _l_solve(F, r))
+
+
+@_columns
+def _band_solve_transpose(F: _BandLU, r: Array) -> Array:
+    """Solve ``A^T x = rhs`` with the same factors: ``U^T w = rhs``, then ``L^T x = w``."""
+    return _lt_solve(F, _ut_solve(F, r))
+
+
+# --------------------------------------------------------------------------- two-ended
+
+
+class _TwistLU(eqx.Module, strict=True):
+    """Two-ended block LU: the columns before ``m`` (the top) are eliminated from the first
+    column on, those after ``m + 1`` (the bottom) from the last column back, and the two
+    middle columns ``S = (m, m+1)`` last. In the order (top, bottom, S), ``A = L U`` with
+    the Schur complement ``A_SS - A_ST A_TT^{-1} A_TS - A_SB A_BB^{-1} A_BS`` as the last
+    diagonal block; the top and bottom do not couple, so their eliminations are two
+    independent scans of half the length (run side by side on two cores by
+    :func:`factor_parallel`). The bottom is held as the block-reversed band
+    (``bands[::-1, ::-1]``, a symmetric block permutation that keeps it banded). No
+    pivoting across blocks, as in :class:`_BandLU`."""
+
+    top: _BandLU  # columns 0..m-1
+    bot: _BandLU  # columns n-1 down to m+2
+    mid: Array  # (2b, 2b): inverse of the middle Schur complement
+
+
+def _twist_size(n: int) -> int:
+    """``m``: the top's columns (the bottom's are ``n - m - 2``); both at least 2."""
+    return (n - HALF) // 2
+
+
+def _twist_top(bands: Array):
+    m = _twist_size(bands.shape[0])
+    A = bands[:m + HALF]
+    return _sweep(A, _first_rows(A), m)
+
+
+def _twist_bottom(bands: Array):
+    n = bands.shape[0]
+    m = _twist_size(n)
+    A = bands[m:][::-1, ::-1]
+    return _sweep(A, _first_rows(A), n - m - HALF)
+
+
+def _twist_mid(bands: Array, top_rows, bot_rows) -> Array:
+    """The middle Schur complement's inverse from the rows the two sweeps leave: each
+    carries ``A_SS`` minus its own side's elimination, so the sum minus ``A_SS``."""
+    m = _twist_size(bands.shape[0])
+    (tk, tk1), (bk, bk1) = top_rows, bot_rows  # bottom rows: (m+1, m), columns m+1, m
+    S = jnp.block([[tk[0] + bk1[1] - bands[m, 2], tk[1] + bk1[0] - bands[m, 3]],
+                   [tk1[0] + bk[1] - bands[m + 1, 1], tk1[1] + bk[0] - bands[m + 1, 2]]])
+    lu, perm = _lu(S)
+    return _lu_solve(lu, perm, jnp.eye(S.shape[0], dtype=S.dtype))
+
+
+def _twist_factor(bands: Array) -> _TwistLU:
+    top, top_rows = _twist_top(bands)
+    bot, bot_rows = _twist_bottom(bands)
+    return _TwistLU(top=top, bot=bot, mid=_twist_mid(bands, top_rows, bot_rows))
+
+
+def _twist_cut(F: _TwistLU, r: Array):
+    m = F.top.inv.shape[0]
+    return r[:m], r[m:m + HALF], r[m + HALF:][::-1]
+
+
+def _twist_glue(xT, xS, xB):
+    return jnp.concatenate([xT, xS, xB[::-1]], axis=0)
+
+
+def _stacked(F: _TwistLU, v: Array) -> Array:
+    """``mid @ v`` for the middle pair ``v`` (2, b, k) -> (2, b, k)."""
+    b = v.shape[1]
+    return (F.mid @ v.reshape(HALF * b, -1)).reshape(v.shape)
+
+
+@_columns
+def _twist_solve(F: _TwistLU, r: Array) -> Array:
+    rT, rS, rB = _twist_cut(F, r)
+    zT, zB = _l_solve(F.top, rT), _l_solve(F.bot, rB)
+    Lt, Lb = F.top.lower, F.bot.lower  # (L_{k+1,k}, L_{k+2,k}); the bottom's S is (m+1, m)
+    yS = jnp.stack([rS[0] - Lt[-1, 0] @ zT[-1] - Lt[-2, 1] @ zT[-2] - Lb[-1, 1] @ zB[-1],
+                    rS[1] - Lt[-1, 1] @ zT[-1] - Lb[-1, 0] @ zB[-1] - Lb[-2, 1] @ zB[-2]])
+    xS = _stacked(F, yS)
+    xT = _u_solve(F.top, zT, after=(xS[0], xS[1]))
+    xB = _u_solve(F.bot, zB, after=(xS[1], xS[0]))
+    return _twist_glue(xT, xS, xB)
+
+
+@_columns
+def _twist_solve_transpose(F: _TwistLU, r: Array) -> Array:
+    """``U^T w = r`` (top, bottom, then S with ``mid^T``), then ``L^T x = w``."""
+    rT, rS, rB = _twist_cut(F, r)
+    wT, wB = _ut_solve(F.top, rT), _ut_solve(F.bot, rB)
+    Ut, Ub = F.top.upper, F.bot.upper  # (A''_{k,k+1}, A''_{k,k+2})
+    yS = jnp.stack([rS[0] - Ut[-1, 0].T @ wT[-1] - Ut[-2, 1].T @ wT[-2] - Ub[-1, 1].T @ wB[-1],
+                    rS[1] - Ut[-1, 1].T @ wT[-1] - Ub[-1, 0].T @ wB[-1] - Ub[-2, 1].T @ wB[-2]])
+    b = yS.shape[1]
+    xS = (F.mid.T @ yS.reshape(HALF * b, -1)).reshape(yS.shape)
+    xT = _lt_solve(F.top, wT, after=(xS[0], xS[1]))
+    xB = _lt_solve(F.bot, wB, after=(xS[1], xS[0]))
+    return _twist_glue(xT, xS, xB)
 
 
 # --------------------------------------------------------------------------- partitioned
@@ -438,14 +579,20 @@ def _part_solve_transpose(F: _PartLU, rhs: Array) -> Array:
 # --------------------------------------------------------------------------- bordered
 
 
+_SOLVES = {_BandLU: (_band_solve, _band_solve_transpose),
+           _PartLU: (_part_solve, _part_solve_transpose),
+           _TwistLU: (_twist_solve, _twist_solve_transpose)}
+
+
 def _solve_any(F, rhs):
-    return _part_solve(F, rhs) if isinstance(F, _PartLU) else _band_solve(F, rhs)
+    return _SOLVES[type(F)][0](F, rhs)
 
 
 def _solve_any_transpose(F, rhs):
-    if isinstance(F, _PartLU):
-        return _part_solve_transpose(F, rhs)
-    return _band_solve_transpose(F, rhs)
+    return _SOLVES[type(F)][1](F, rhs)
+
+
+METHODS = ("scan", "two-ended", "partitioned")
 
 
 def default_method() -> str:
@@ -463,7 +610,7 @@ class Factorization(eqx.Module, strict=True):
     eliminated through its Schur complement ``S = D - C A^{-1} B``.
     """
 
-    band: _BandLU | _PartLU
+    band: _BandLU | _PartLU | _TwistLU
     B: Array  # (n_int, b, s): interior rows, border columns
     C: Array  # (s, n_int, b): border rows, interior columns
     AinvB: Array  # (n_int, b, s)
@@ -508,43 +655,159 @@ def _split(J: BandedJacobian):
 
 
 def placeholder(n: int, b: int, m: int, *, periodic: bool = False,
-                dtype=jnp.float64) -> Factorization:
+                dtype=jnp.float64, method: str | None = None) -> Factorization:
     """Zero factors with the shapes of a factored (n, b, m) Jacobian: a stand-in where a
     compiled function takes factors it will not use (the reuse of factors across steps)."""
     spec = lambda *shape: jax.ShapeDtypeStruct(shape, dtype)  # noqa: E731
     J = BandedJacobian(bands=spec(n, WIDTH, b, b), ug=spec(n, b, m), gu=spec(m, n, b),
                        gg=spec(m, m), periodic=periodic)
     # the method read now, not from a trace cached under another default
-    method = default_method()
+    method = _check_method(method)
     shapes = jax.eval_shape(lambda J: factor(J, method=method), J)
     # zeros made here and copied over: jnp.zeros would compile one function per shape
     return jax.tree_util.tree_map(lambda x: jax.device_put(np.zeros(x.shape, x.dtype)), shapes)
+
+
+def _check_method(method):
+    method = default_method() if method is None else method
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    return method
+
+
+def _band_part(bands: Array, method: str, parts: int | None):
+    n_int = bands.shape[0]
+    parts = max(2, round(n_int ** 0.5)) if parts is None else parts
+    if method == "partitioned" and _partition_sizes(n_int, parts)[0] >= 2:
+        return _part_factor(bands, parts)
+    if method == "two-ended" and n_int >= 3 * HALF:
+        return _twist_factor(bands)
+    return _band_factor(bands)
+
+
+def _bordered(band, B, C, D, J: BandedJacobian | None) -> Factorization:
+    n, b, m = J.shape if J is not None else (0, 0, 0)
+    s = D.shape[0]
+    AinvB = _solve_any(band, B) if s else B
+    S = D - jnp.einsum("sjb,jbt->st", C, AinvB)
+    S_lu, S_perm = _lu(S) if s else (S, jnp.zeros((0,), jnp.int32))
+    return Factorization(band=band, B=B, C=C, AinvB=AinvB, S_lu=S_lu, S_perm=S_perm, n=n, b=b,
+                         m=m, periodic=J is not None and J.periodic)
 
 
 def factor(J: BandedJacobian, *, method: str | None = None,
            parts: int | None = None) -> Factorization:
     """Factor a block-banded (bordered, possibly periodic) Jacobian.
 
-    ``method``: ``"scan"`` (block LU as one scan over the columns), ``"partitioned"``
-    (:class:`_PartLU`, ``parts`` interiors, default about sqrt(n)) or ``None``
-    (:func:`default_method`). Both solve to round-off of each other."""
-    n, b, m = J.shape
+    ``method``: ``"scan"`` (block LU as one scan over the columns), ``"two-ended"``
+    (:class:`_TwistLU`, two scans of half the length, one after the other in one program;
+    :func:`factor_parallel` runs them side by side), ``"partitioned"`` (:class:`_PartLU`,
+    ``parts`` interiors, default about sqrt(n)) or ``None`` (:func:`default_method`). All
+    solve to round-off of each other."""
+    method = _check_method(method)
     bands, B, C, D = _split(J)
-    method = default_method() if method is None else method
-    if method not in ("scan", "partitioned"):
-        raise ValueError(f"method must be 'scan' or 'partitioned', got {method!r}")
-    n_int = bands.shape[0]
-    parts = max(2, round(n_int ** 0.5)) if parts is None else parts
-    if method == "partitioned" and _partition_sizes(n_int, parts)[0] >= 2:
-        band = _part_factor(bands, parts)
-    else:
-        band = _band_factor(bands)
-    s = D.shape[0]
-    AinvB = _solve_any(band, B) if s else B
-    S = D - jnp.einsum("sjb,jbt->st", C, AinvB)
-    S_lu, S_perm = _lu(S) if s else (S, jnp.zeros((0,), jnp.int32))
-    return Factorization(band=band, B=B, C=C, AinvB=AinvB, S_lu=S_lu, S_perm=S_perm, n=n, b=b,
-                         m=m, periodic=J.periodic)
+    return _bordered(_band_part(bands, method, parts), B, C, D, J)
+
+
+@functools.cache
+def _blas():
+    # jaxlib's CPU LU and triangular solves call scipy's LAPACK and BLAS: load it first, so
+    # that the controller finds it
+    import scipy.linalg.cython_lapack  # noqa: F401
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController().select(user_api="blas")
+
+
+@contextlib.contextmanager
+def single_threaded_blas():
+    """BLAS and LAPACK on one thread while the block runs (restored after). The block LU's
+    calls are on small diagonal blocks (b = 44-176), where a threaded OpenBLAS costs more than
+    it gains (the scan factor 15-25% slower with 2 threads on this 2-core machine), and
+    two factorizations side by side (:func:`factor_parallel`) wait on each other's BLAS
+    threads. Work that XLA dispatched must finish inside the block."""
+    with _blas().limit(limits=1):
+        yield
+
+
+_split_program = solver_jit(_split)
+# ``old``: factors to donate (the new ones take their memory); kept although unused, since
+# jit drops unused arguments, and their donation with them
+_donating = functools.partial(solver_jit, donate="all-except-first", keep_unused=True)
+
+
+@solver_jit
+def _scan_program(J):
+    return factor(J, method="scan")
+
+
+@_donating
+def _top_program(bands, old):
+    return _twist_top(bands)
+
+
+@_donating
+def _bottom_program(bands, old):
+    return _twist_bottom(bands)
+
+
+
+@_donating
+def _join_program(parts, old):
+    """The middle block and the border. Only what is new comes back: a factor passed
+    through a program would be copied."""
+    bands, B, C, D, top, bot = parts
+    mid = _twist_mid(bands, top[1], bot[1])
+    F = _bordered(_TwistLU(top=top[0], bot=bot[0], mid=mid), B, C, D, None)
+    return mid, F.AinvB, F.S_lu, F.S_perm
+
+
+def factor_parallel(J: BandedJacobian, pool, *, old: Factorization | None = None
+                    ) -> Factorization:
+    """:func:`factor` with ``method="two-ended"``, called outside ``jit``: the top and bottom
+    sweeps are compiled apart and run side by side, one on a thread of ``pool`` (a
+    ``concurrent.futures`` executor) and one on the caller's, with BLAS single-threaded
+    (:func:`single_threaded_blas`), then joined with the border in a third program. XLA runs
+    the independent loops of one program one after the other on the CPU: separate programs
+    on separate threads are what puts the two sweeps on two cores. ``old`` (factors of a
+    Jacobian of the same shape, two-ended) is donated: the new factors take its memory."""
+    n, b, m = J.shape
+    n_int = n - (2 if J.periodic else 0)
+    if n_int < 3 * HALF:  # too short to cut: the scan
+        return _scan_program(J)
+    if old is not None and not isinstance(old.band, _TwistLU):
+        raise ValueError("old factors must be two-ended")
+    # a non-periodic split is the identity: no program (it would copy the bands)
+    bands, B, C, D = _split_program(J) if J.periodic else _split(J)
+    keep = (None, None) if old is None else (old.band.top, old.band.bot)
+    with single_threaded_blas():
+        top = pool.submit(lambda: jax.block_until_ready(_top_program(bands, keep[0])))
+        bot = jax.block_until_ready(_bottom_program(bands, keep[1]))
+        top = top.result()
+    spare = None if old is None else (old.band.mid, old.AinvB, old.S_lu, old.S_perm)
+    mid, AinvB, S_lu, S_perm = _join_program((bands, B, C, D, top, bot), spare)
+    return Factorization(band=_TwistLU(top=top[0], bot=bot[0], mid=mid), B=B, C=C,
+                         AinvB=AinvB, S_lu=S_lu, S_perm=S_perm, n=n, b=b, m=m,
+                         periodic=J.periodic)
+
+
+def parallel_programs(J: BandedJacobian, old: Factorization) -> list:
+    """``(program, example arguments)`` of :func:`factor_parallel`'s programs for a Jacobian
+    shaped like ``J`` (arrays or shapes) and factors like ``old``: what to compile ahead of
+    the first call. The examples are zeros that numpy allocates lazily (never touched)."""
+    zeros = lambda tree: jax.tree_util.tree_map(  # noqa: E731
+        lambda x: np.zeros(x.shape, x.dtype), tree)
+    J = zeros(jax.eval_shape(lambda J: J, J))
+    if not isinstance(old.band, _TwistLU):  # too short to cut
+        return [(_scan_program, (J,))]
+    parts = zeros(jax.eval_shape(_split, J))
+    bands = parts[0]
+    jobs = [(_split_program, (J,))] if J.periodic else []
+    top = zeros(jax.eval_shape(_twist_top, bands))
+    bot = zeros(jax.eval_shape(_twist_bottom, bands))
+    spare = (old.band.mid, old.AinvB, old.S_lu, old.S_perm)
+    return jobs + [(_top_program, (bands, old.band.top)), (_bottom_program, (bands, old.band.bot)),
+                   (_join_program, ((*parts, top, bot), zeros(spare)))]
 
 
 def _to_interior(F: Factorization, x: Array, y: Array):

@@ -31,15 +31,17 @@ function theorem), with memory that grows like the state size times the number o
 """
 
 import functools
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _banded as bd
 from . import _newton as nw
-from ._banded import placeholder
 from ._config import solver_jit
 from ._newton import SUCCESS, newton_solve
 from ._status import RunStatus
@@ -136,14 +138,23 @@ def _start_program(ctx, guess, fresh):
     return nw.host_start(F, guess, g, args, max_steps=opts["max_steps"], fresh=fresh)
 
 
-@functools.partial(solver_jit, donate="all-except-first")
+@functools.partial(solver_jit, donate="all-except-first", keep_unused=True)
 def _refactor_program(ctx_s, fac):
     """The held factors ``fac`` are donated: the new ones are written into their buffers
     instead of beside them (0.09 GiB at 22 x 200, 0.94 GiB at 22 x 1000). The caller must
-    hold the returned factors."""
+    hold the returned factors. ``keep_unused``: jit drops unused arguments, and their
+    donation with them."""
     ctx, s = ctx_s
     F, jac, _, args, periodic, _ = _context(ctx)
     return nw.host_refactor(F, s, args, periodic=periodic, jacobian=jac)
+
+
+def _jacobian(ctx, s):
+    F, jac, _, args, periodic, _ = _context(ctx)
+    return nw.host_jacobian(F, s, args, periodic=periodic, jacobian=jac)
+
+
+_jacobian_program = solver_jit(_jacobian)
 
 
 @solver_jit
@@ -152,23 +163,56 @@ def _iterate_program(ctx, s, fac):
     return nw.host_iterate(F, s, fac, args, **opts)
 
 
-def _host_step(ctx, fac, fresh, guess, max_steps) -> nw.NewtonSolution:
+def _refactor(ctx, s, fac, pool):
+    """The step's factorization at ``s``: by :func:`jaxvisco._banded.factor_parallel` on
+    ``pool`` (two-ended factors), else in one program; BLAS single-threaded either way
+    (:func:`jaxvisco._banded.single_threaded_blas`)."""
+    if pool is not None:
+        J = _jacobian_program(ctx, s)
+        return nw.host_counted(s), bd.factor_parallel(J, pool, old=fac)
+    with bd.single_threaded_blas():
+        return jax.block_until_ready(_refactor_program((ctx, s), fac))
+
+
+def _host_step(ctx, fac, fresh, guess, max_steps, pool) -> nw.NewtonSolution:
     return nw.host_solve(lambda: _start_program(ctx, guess, fresh),
-                         lambda s, f: _refactor_program((ctx, s), f),
+                         lambda s, f: _refactor(ctx, s, f, pool),
                          lambda s, f: _iterate_program(ctx, s, f), fac, max_steps=max_steps)
 
 
-def _compile_side_by_side(ctx, fac, fresh, guess, max_steps) -> None:
+@functools.cache
+def _side_pool() -> ThreadPoolExecutor:
+    """The thread that runs one sweep of a two-ended factorization (one for the process)."""
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxvisco-factor")
+
+
+def factor_method(method: str | None) -> str:
+    """The thread step's factorization: ``method`` if given, else ``"two-ended"`` on a CPU
+    with two or more cores for this process (the two sweeps side by side), else
+    :func:`jaxvisco._banded.default_method`."""
+    if method is not None:
+        return bd._check_method(method)
+    if jax.default_backend() == "cpu":
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
+            os.cpu_count() or 1)
+        if cores >= 2:
+            return "two-ended"
+    return bd.default_method()
+
+
+def _compile_side_by_side(ctx, fac, fresh, guess, max_steps, parallel) -> None:
     """Compile the step's three programs before the first step, side by side: XLA compiles
     without holding Python's lock, so the assembly (the largest program) compiles on one core
     while the start and the iteration are traced and compiled on the other. Each is traced
     here in turn, largest first (tracing needs the lock), and compiled in a thread. A
     program already compiled (in this process or JAX's persistent cache) costs a lookup."""
-    from concurrent.futures import ThreadPoolExecutor
-
     s = nw.example_state(ctx[1], ctx[3], max_steps=max_steps)
-    jobs = [(_refactor_program, ((ctx, s), fac)), (_start_program, (ctx, guess, fresh)),
-            (_iterate_program, (ctx, s, fac))]
+    if parallel:
+        J = eqx.filter_eval_shape(_jacobian, ctx, s)
+        jobs = [(_jacobian_program, (ctx, s)), *bd.parallel_programs(J, fac)]
+    else:
+        jobs = [(_refactor_program, ((ctx, s), fac))]
+    jobs += [(_start_program, (ctx, guess, fresh)), (_iterate_program, (ctx, s, fac))]
     with ThreadPoolExecutor(max_workers=2) as pool:
         done = [pool.submit(f.lower(*a).compile) for f, a in jobs]
         for d in done:
@@ -182,7 +226,8 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
               hold: tuple[float, float] = (0.95, 2.0), newton_safety: float | None = 0.1,
               newton: dict | None = None, max_steps: int = 100_000,
               reuse_factors: bool = False, reuse_change: float | None = None,
-              on_step=None, previous=None, error_weight=None) -> Run:
+              on_step=None, previous=None, error_weight=None,
+              factor: str | None = None) -> Run:
     """Integrate from ``t0`` to ``t_end`` (see the module docstring).
 
     Newton starts each step from the quadratic extrapolation through the last three accepted
@@ -226,6 +271,9 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     ``error_weight`` (broadcastable to ``u``) weights the unknowns in the error estimate's
     mean: 0 leaves out algebraic unknowns of a higher-index system, on which the Milne
     estimate is not O(dt^3).
+    ``factor`` picks the Jacobian's factorization (:data:`jaxvisco._banded.METHODS`; default
+    :func:`factor_method`: on a CPU with two cores the two-ended block LU, whose top and
+    bottom sweeps run side by side).
     ``previous = (u_prev, dt_prev)`` resumes a run mid-way: the first step is then BDF2 on
     the saved previous state instead of BDF1, so a resumed run repeats an uninterrupted one.
     """
@@ -255,18 +303,20 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     # unknown options fail here, before compiling
     max_iterations = nw.iteration_options(newton_kw)["max_steps"]
     compiled = []
+    method = factor_method(factor)
+    pool = _side_pool() if method == "two-ended" else None
 
     def step(u, up, g, t, dt, dtp, first, args, fac, fresh, guess):
         ctx = (residual, u, up, g, t, dt, dtp, first, args, periodic, options)
         if not compiled:
-            _compile_side_by_side(ctx, fac, fresh, guess, max_iterations)
+            _compile_side_by_side(ctx, fac, fresh, guess, max_iterations, pool is not None)
             compiled.append(True)
-        return _host_step(ctx, fac, fresh, guess, max_iterations)
+        return _host_step(ctx, fac, fresh, guess, max_iterations, pool)
 
     ts, us, gs, its, dts = [t0], [np.asarray(u0)], [np.asarray(g0)], [0], [0.0]
     nfs = [0]
-    fac = placeholder(*np.shape(u0), np.shape(g0)[0], periodic=periodic,
-                      dtype=jnp.asarray(u0).dtype)
+    fac = bd.placeholder(*np.shape(u0), np.shape(g0)[0], periodic=periodic,
+                         dtype=jnp.asarray(u0).dtype, method=method)
     fac_coef = None  # a0/dt the held factors were computed at; None: nothing usable held
     # strongly typed (through numpy): a weakly typed u0 (``jnp.full(shape, 1.0)``) would give
     # the step's programs a signature the later steps do not share (one more compile each)

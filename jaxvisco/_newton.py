@@ -58,10 +58,14 @@ def _rms(a, b):
     return jnp.sqrt((jnp.sum(a**2) + jnp.sum(b**2)) / n)
 
 
-def _factor_at(fn, u, g, args, periodic, jacobian=None):
+def _jacobian_at(fn, u, g, args, periodic, jacobian=None):
     if jacobian is not None:
-        return bd.factor(jacobian(u, g, args))
-    return bd.factor(bd.assemble(fn, u, g, args, periodic=periodic))
+        return jacobian(u, g, args)
+    return bd.assemble(fn, u, g, args, periodic=periodic)
+
+
+def _factor_at(fn, u, g, args, periodic, jacobian=None):
+    return bd.factor(_jacobian_at(fn, u, g, args, periodic, jacobian))
 
 
 class _State(NamedTuple):
@@ -232,8 +236,18 @@ def host_start(fn, u0: Array, g0: Array, args, *, max_steps: int, fresh) -> _Sta
 
 def host_refactor(fn, s: _State, args, *, periodic: bool = False, jacobian=None):
     """``(s, factors)`` with the Jacobian factored at the state's iterate."""
-    fac = _factor_at(fn, s.u, s.g, args, periodic, jacobian)
-    return s._replace(nfac=s.nfac + 1, need=jnp.asarray(False)), fac
+    return host_counted(s), _factor_at(fn, s.u, s.g, args, periodic, jacobian)
+
+
+def host_jacobian(fn, s: _State, args, *, periodic: bool = False, jacobian=None):
+    """The banded Jacobian at the state's iterate, for a factorization outside the program
+    (:func:`jaxvisco._banded.factor_parallel`); :func:`host_counted` then counts it."""
+    return _jacobian_at(fn, s.u, s.g, args, periodic, jacobian)
+
+
+def host_counted(s: _State) -> _State:
+    """``s`` after a factorization at its iterate."""
+    return s._replace(nfac=s.nfac + 1, need=jnp.asarray(False))
 
 
 def host_iterate(fn, s: _State, fac, args, *, rtol, atol, ftol, max_steps, chord,

@@ -141,6 +141,43 @@ def test_partitioned_factorization_equals_the_scan_lu(n, periodic, m, parts):
     assert bd.default_method() == ("scan" if jax.default_backend() == "cpu" else "partitioned")
 
 
+@pytest.mark.parametrize("n, periodic, m", [(6, False, 0), (13, False, 1), (12, True, 1),
+                                            (8, True, 0)])
+def test_two_ended_factorization_equals_the_scan_lu(n, periodic, m):
+    """The two-ended block LU (top and bottom eliminated towards the two middle columns),
+    in one program and as :func:`factor_parallel`'s programs side by side, against the scan
+    LU: solves and transpose solves agree to round-off (a cond * eps bound) on even and odd
+    lengths, the shortest one it cuts (6 interior columns) and through the periodic/global
+    border; reverse-mode differentiation of its solve is its transpose solve; and
+    ``factor_parallel`` takes the memory of the factors it is given."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    J = _shifted_jacobian(n, periodic, m)
+    b = J.shape[1]
+    scan = jax.jit(lambda J: bd.factor(J, method="scan"))(J)
+    inline = jax.jit(lambda J: bd.factor(J, method="two-ended"))(J)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        first = bd.factor_parallel(J, pool)
+        side = bd.factor_parallel(J, pool, old=first)
+        with pytest.raises(ValueError, match="two-ended"):
+            bd.factor_parallel(J, pool, old=scan)
+    assert first.band.top.inv.is_deleted() and first.AinvB.is_deleted()
+    assert isinstance(inline.band, bd._TwistLU) and isinstance(side.band, bd._TwistLU)
+    cond = np.linalg.cond(np.asarray(jax.jit(bd.to_dense)(J)))
+    rng = np.random.default_rng(4)
+    r, rg = jnp.asarray(rng.standard_normal((n, b))), jnp.asarray(rng.standard_normal(m))
+    w = jnp.asarray(rng.standard_normal((n, b)))
+    flat = lambda xy: np.concatenate([np.asarray(xy[0]).ravel(), np.asarray(xy[1])])
+    for solver in (bd.solve, bd.solve_transpose):
+        ref = flat(jax.jit(solver)(scan, r, rg))
+        for F in (inline, side):
+            x = flat(jax.jit(solver)(F, r, rg))
+            assert np.max(np.abs(x - ref)) / np.max(np.abs(ref)) < 1e3 * cond * np.finfo(float).eps
+    grad = jax.jit(jax.grad(lambda r: jnp.sum(w * bd.solve(side, r, rg)[0])))(r)
+    ref = jax.jit(bd.solve_transpose)(side, w, jnp.zeros_like(rg))[0]
+    np.testing.assert_allclose(grad, ref, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(ref))))
+
+
 def test_colouring_separates_columns():
     for n in range(5, 23):
         for periodic in (False, True):

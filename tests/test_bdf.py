@@ -100,23 +100,46 @@ def test_reused_factors_give_the_same_solution_with_fewer_factorizations():
     assert reused.rejected == 0
 
 
+def test_two_ended_factors_give_the_same_run_as_the_scan():
+    """The step's two-ended factorization (two sweeps side by side, the default on a CPU with
+    two cores) against the scan LU: Newton converges to the same tolerances on other round-off
+    of the factors, so the runs agree to the Newton tolerance (rtol 1e-10, as above) with the
+    same number of factorizations."""
+    u0 = exact(0.0, height(0.0) * ETA, XI)
+    kw = dict(t0=0.0, t_end=0.4, dt0=0.4 / 8, newton={"chord": True}, reuse_factors=True)
+    runs = [_bdf.integrate(diffusion_residual, u0, jnp.zeros(0), None, factor=f, **kw)
+            for f in ("scan", "two-ended")]
+    assert runs[0].status == runs[1].status == "completed"
+    np.testing.assert_allclose(runs[1].u, runs[0].u, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(runs[1].factorizations, runs[0].factorizations)
+    with pytest.raises(ValueError, match="method must be one of"):
+        _bdf.integrate(diffusion_residual, u0, jnp.zeros(0), None, factor="qr", **kw)
+
+
 def cubic_decay(u_dot, u, gl, t, k):
     """u' = -k u^3 on every node (stiff for large k u^2): u = u0 / sqrt(1 + 2 k u0^2 t)."""
     return u_dot + k * u**3 + 0.0 * g.d2_xi(u, g.Grid(5, 3)), gl
 
 
-def test_a_run_compiles_the_step_as_three_programs_once():
-    """The host driver compiles the step as three programs (factor, start, iterate), before
-    its first step and side by side; a second run of the same residual compiles none."""
-    u0 = jnp.full((7, 3), 1.0)  # a shape no other test here steps; weakly typed
-    kw = dict(t0=0.0, t_end=0.5, dt0=0.1, reuse_factors=True, newton={"chord": True})
+@pytest.mark.parametrize("factor, programs", [
+    ("scan", ("_refactor_program",)),
+    ("two-ended", ("(_jacobian)", "_top_program", "_bottom_program", "_join_program"))])
+def test_a_run_compiles_the_step_programs_once(factor, programs):
+    """The host driver compiles the step's programs (the factorization: one program, or the
+    Jacobian and the two-ended factor's two sweeps and join; then the start and the
+    iteration), before its first step and side by side; a second run of the same residual
+    compiles none."""
+    # a shape no other test here steps (one per factor); weakly typed
+    u0 = jnp.full((7 if factor == "scan" else 8, 3), 1.0)
+    kw = dict(t0=0.0, t_end=0.5, dt0=0.1, reuse_factors=True, newton={"chord": True},
+              factor=factor)
     with compilations() as seen:
         # k as arrays: a Python float would be a static argument (a compile per value)
         first = _bdf.integrate(cubic_decay, u0, jnp.zeros(0), jnp.asarray(2.0), **kw)
         names = list(seen.names)
         again = _bdf.integrate(cubic_decay, u0, jnp.zeros(0), jnp.asarray(3.0), **kw)
     assert first.status == again.status == "completed"
-    for program in ("_refactor_program", "_start_program", "_iterate_program"):
+    for program in programs + ("_start_program", "_iterate_program"):
         assert sum(program in n for n in names) == 1, names
     assert len(seen) == len(names)  # k changed: nothing compiled again
     exact_end = 1.0 / np.sqrt(1 + 2 * 2.0 * 0.5)
