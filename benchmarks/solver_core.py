@@ -226,6 +226,7 @@ def bench(n_eta, n_xi, dense_limit_bytes, splu_limit):
     rec["backward_error"] = backward(np.asarray(x).ravel())
     rec["lapack_backward_error"] = backward(xb)
     rec["partitioned_backward_error"] = backward(np.asarray(sol(Fp, rhs)).ravel())
+    rec["two_ended_backward_error"] = backward(np.asarray(x2).ravel())
     rec["factor_speedup_vs_lapack_band"] = rec["lapack_band_factor_s"] / rec["factor_s"]
     # against dgbtrf at its better thread count (OpenBLAS threads help it, unlike the scan)
     best = min(rec["lapack_band_factor_s"], rec["lapack_band_factor_blas1_s"])

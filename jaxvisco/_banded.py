@@ -654,13 +654,20 @@ def _split(J: BandedJacobian):
     return bands, B, C, D
 
 
+def jacobian_spec(n: int, b: int, m: int, *, periodic: bool = False,
+                  dtype=jnp.float64) -> BandedJacobian:
+    """A :class:`BandedJacobian` of ``jax.ShapeDtypeStruct`` leaves: the shapes of an
+    (n, b, m) Jacobian."""
+    spec = lambda *shape: jax.ShapeDtypeStruct(shape, dtype)  # noqa: E731
+    return BandedJacobian(bands=spec(n, WIDTH, b, b), ug=spec(n, b, m), gu=spec(m, n, b),
+                          gg=spec(m, m), periodic=periodic)
+
+
 def placeholder(n: int, b: int, m: int, *, periodic: bool = False,
                 dtype=jnp.float64, method: str | None = None) -> Factorization:
     """Zero factors with the shapes of a factored (n, b, m) Jacobian: a stand-in where a
     compiled function takes factors it will not use (the reuse of factors across steps)."""
-    spec = lambda *shape: jax.ShapeDtypeStruct(shape, dtype)  # noqa: E731
-    J = BandedJacobian(bands=spec(n, WIDTH, b, b), ug=spec(n, b, m), gu=spec(m, n, b),
-                       gg=spec(m, m), periodic=periodic)
+    J = jacobian_spec(n, b, m, periodic=periodic, dtype=dtype)
     # the method read now, not from a trace cached under another default
     method = _check_method(method)
     shapes = jax.eval_shape(lambda J: factor(J, method=method), J)

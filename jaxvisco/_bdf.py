@@ -186,13 +186,21 @@ def _side_pool() -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxvisco-factor")
 
 
-def factor_method(method: str | None) -> str:
-    """The thread step's factorization: ``method`` if given, else ``"two-ended"`` on a CPU
-    with two or more cores for this process (the two sweeps side by side), else
+# n b^3 above which a thread run factors two-ended on two cores: a factorization of about
+# 0.2 s here (12.7 n b^3 flops at 12-16 GFLOP/s), where the second core saves more than the
+# extra programs cost (measured: at 9 x 201, b = 44, the main job is 0.2 s slower with it;
+# at 22 x 1000 each factorization is 0.5 s faster)
+TWO_ENDED_WORK = 2e8
+
+
+def factor_method(method: str | None, n: int = 0, b: int = 0) -> str:
+    """The thread step's factorization for (n, b) unknowns: ``method`` if given, else
+    ``"two-ended"`` on a CPU with two or more cores for this process when the band is large
+    enough to pay (``n b^3 >= TWO_ENDED_WORK``), else
     :func:`jaxvisco._banded.default_method`."""
     if method is not None:
         return bd._check_method(method)
-    if jax.default_backend() == "cpu":
+    if jax.default_backend() == "cpu" and n * b**3 >= TWO_ENDED_WORK:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
             os.cpu_count() or 1)
         if cores >= 2:
@@ -208,7 +216,9 @@ def _compile_side_by_side(ctx, fac, fresh, guess, max_steps, parallel) -> None:
     program already compiled (in this process or JAX's persistent cache) costs a lookup."""
     s = nw.example_state(ctx[1], ctx[3], max_steps=max_steps)
     if parallel:
-        J = eqx.filter_eval_shape(_jacobian, ctx, s)
+        # the Jacobian's shapes from the unknowns' (tracing the assembly for them costs 0.5 s)
+        (n, b), m = np.shape(ctx[1]), np.shape(ctx[3])[0]
+        J = bd.jacobian_spec(n, b, m, periodic=ctx[9], dtype=np.asarray(ctx[1]).dtype)
         jobs = [(_jacobian_program, (ctx, s)), *bd.parallel_programs(J, fac)]
     else:
         jobs = [(_refactor_program, ((ctx, s), fac))]
@@ -272,8 +282,8 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     mean: 0 leaves out algebraic unknowns of a higher-index system, on which the Milne
     estimate is not O(dt^3).
     ``factor`` picks the Jacobian's factorization (:data:`jaxvisco._banded.METHODS`; default
-    :func:`factor_method`: on a CPU with two cores the two-ended block LU, whose top and
-    bottom sweeps run side by side).
+    :func:`factor_method`: on a CPU with two cores and a large band the two-ended block LU,
+    whose top and bottom sweeps run side by side).
     ``previous = (u_prev, dt_prev)`` resumes a run mid-way: the first step is then BDF2 on
     the saved previous state instead of BDF1, so a resumed run repeats an uninterrupted one.
     """
@@ -303,7 +313,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     # unknown options fail here, before compiling
     max_iterations = nw.iteration_options(newton_kw)["max_steps"]
     compiled = []
-    method = factor_method(factor)
+    method = factor_method(factor, *np.shape(u0))
     pool = _side_pool() if method == "two-ended" else None
 
     def step(u, up, g, t, dt, dtp, first, args, fac, fresh, guess):
