@@ -17,6 +17,7 @@ scene to steady state against resolution.
   time with compilation, against the converged elastic equilibrium; fig3-fixed (not in the
   default parts: 15 minutes) the same with the fixed dt = 0.05 of before; fig3-coloured the
   adaptive run with the coloured assembly of before (the chain rule's gain in one run);
+  fig3-scan the adaptive run with the one-scan block LU instead of the two-ended one;
 - scene: the Fig. 3 scene to steady state (or t_end) at a ladder of resolutions; h_min(t)
   of each against the finest on common times, wall time, so that a user can pick the
   cheapest resolution within a tolerance;
@@ -43,6 +44,7 @@ import numpy as np
 from _common import merge_json, peak_gib, timed
 
 import jaxvisco as jv
+from jaxvisco import _bdf
 from jaxvisco import _eulerian as eu
 
 FIG3 = dict(G=0.0119, Oh=0.79, eps=0.05)
@@ -176,23 +178,26 @@ def adaptive(n_xi=201, n_eta=9, rtols=(1e-4, 1e-5)):
             "h_min_60_fixed": {str(k): v for k, v in refs.items()}, "runs": rows}
 
 
-def fig3_paper(n_xi=1000, n_eta=22, t_end=100.0, rtol=1e-4, assembly="chain"):
+def fig3_paper(n_xi=1000, n_eta=22, t_end=100.0, rtol=1e-4, assembly="chain", factor=None):
     """The paper's Fig. 3 run (22 x 1000) to t = 100 with adaptive steps (or, rtol None, the
     fixed dt = 0.05 of before), from a cold start (compilation included), and its plateau
     against the converged elastic equilibrium; ``assembly="colouring"`` builds the Jacobian
-    as before the chain rule."""
+    as before the chain rule; ``factor`` the factorization (None: the run's default, at this
+    grid the two-ended one on two cores)."""
     jax.clear_caches()
     t0 = time.perf_counter()
     run = eu.collapse(fig3(), eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, dt=0.05, t_end=t_end,
-                      rtol=rtol, assembly=assembly)
+                      rtol=rtol, assembly=assembly, integrator={"factor": factor})
     wall = time.perf_counter() - t0
     rec = {"grid": f"{n_eta}x{n_xi}", "rtol": rtol, "assembly": assembly,
+           "factor": _bdf.factor_method(factor, n_xi, run.scene.block),
+           "block": run.scene.block,
            **_summary(run, wall),
            "newton_iterations": int(np.sum(run.history["newton_iterations"][1:])),
            "h_min_60": _h_at(run, [60.0])[0], "peak_rss_gib": peak_gib()}
     eq = jv.elastic_equilibrium(FIG3["G"], n_xi=1001, n_eta=11).at(FIG3["G"])
     rec["h_min_difference_to_equilibrium"] = rec["h_min_final"] - float(np.min(eq.h))
-    print(f"fig3 {rec['grid']} rtol {rtol} ({assembly}) to t = {t_end:g}: {rec['status']}, "
+    print(f"fig3 {rec['grid']} rtol {rtol} ({assembly}, {rec['factor']} factor) to t = {t_end:g}: {rec['status']}, "
           f"{rec['steps']} steps, {rec['factorizations']} factorizations, "
           f"{rec['newton_iterations']} Newton, "
           f"{wall:.0f} s with compilation, h_min {rec['h_min_final']:.6f} "
@@ -204,7 +209,7 @@ def fig3_paper(n_xi=1000, n_eta=22, t_end=100.0, rtol=1e-4, assembly="chain"):
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--parts", nargs="+", default=["assembly", "steps", "minimal", "adaptive",
-                                                  "fig3", "fig3-coloured",
+                                                  "fig3", "fig3-scan", "fig3-coloured",
                                                   "scene", "convergence", "models", "extremes"])
     p.add_argument("--grids", nargs="+", default=["11x301", "11x801", "22x1000"])
     p.add_argument("--ladder", nargs="+",
@@ -288,6 +293,8 @@ def main():
         out["adaptive"] = adaptive()
     if "fig3" in args.parts:
         out["fig3_paper"] = fig3_paper()
+    if "fig3-scan" in args.parts:
+        out["fig3_paper_scan"] = fig3_paper(factor="scan")
     if "fig3-coloured" in args.parts:
         out["fig3_paper_coloured"] = fig3_paper(assembly="colouring")
     if "fig3-fixed" in args.parts:
