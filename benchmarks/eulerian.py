@@ -197,7 +197,8 @@ def fig3_paper(n_xi=1000, n_eta=22, t_end=100.0, rtol=1e-4, assembly="chain", fa
            "h_min_60": _h_at(run, [60.0])[0], "peak_rss_gib": peak_gib()}
     eq = jv.elastic_equilibrium(FIG3["G"], n_xi=1001, n_eta=11).at(FIG3["G"])
     rec["h_min_difference_to_equilibrium"] = rec["h_min_final"] - float(np.min(eq.h))
-    print(f"fig3 {rec['grid']} rtol {rtol} ({assembly}, {rec['factor']} factor) to t = {t_end:g}: {rec['status']}, "
+    print(f"fig3 {rec['grid']} rtol {rtol} ({assembly}, {rec['factor']} factor) to "
+          f"t = {t_end:g}: {rec['status']}, "
           f"{rec['steps']} steps, {rec['factorizations']} factorizations, "
           f"{rec['newton_iterations']} Newton, "
           f"{wall:.0f} s with compilation, h_min {rec['h_min_final']:.6f} "

@@ -147,7 +147,7 @@ def bench(n_eta, n_xi, dense_limit_bytes, splu_limit):
     F = fac(J)
     _, rec["solve_s"] = timed(lambda: sol(F, rhs), repeats=3)
     x = sol(F, rhs)
-    # the same with BLAS on one thread (what a thread run's refactorization uses)
+    # the same with BLAS on one thread (what the two-ended factor runs under)
     with bd.single_threaded_blas():
         _, rec["factor_blas1_s"] = timed(lambda: fac(J), repeats=3)
     # the thread step's default on a CPU with two cores: the two-ended factor, its two

@@ -728,11 +728,11 @@ def _blas():
 
 @contextlib.contextmanager
 def single_threaded_blas():
-    """BLAS and LAPACK on one thread while the block runs (restored after). The block LU's
-    calls are on small diagonal blocks (b = 44-176), where a threaded OpenBLAS costs more than
-    it gains (the scan factor 15-25% slower with 2 threads on this 2-core machine), and
-    two factorizations side by side (:func:`factor_parallel`) wait on each other's BLAS
-    threads. Work that XLA dispatched must finish inside the block."""
+    """BLAS and LAPACK on one thread while the block runs (restored after), for
+    :func:`factor_parallel`: with a threaded OpenBLAS, two factorizations side by side wait
+    on each other's triangular solves of the diagonal blocks (measured: the two sweeps side
+    by side took 0.34-0.40 s against 0.27 s for the one scan at 11 x 301, b = 88). Work
+    that XLA dispatched must finish inside the block."""
     with _blas().limit(limits=1):
         yield
 

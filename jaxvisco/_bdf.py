@@ -165,13 +165,11 @@ def _iterate_program(ctx, s, fac):
 
 def _refactor(ctx, s, fac, pool):
     """The step's factorization at ``s``: by :func:`jaxvisco._banded.factor_parallel` on
-    ``pool`` (two-ended factors), else in one program; BLAS single-threaded either way
-    (:func:`jaxvisco._banded.single_threaded_blas`)."""
+    ``pool`` (two-ended factors), else in one program."""
     if pool is not None:
         J = _jacobian_program(ctx, s)
         return nw.host_counted(s), bd.factor_parallel(J, pool, old=fac)
-    with bd.single_threaded_blas():
-        return jax.block_until_ready(_refactor_program((ctx, s), fac))
+    return _refactor_program((ctx, s), fac)
 
 
 def _host_step(ctx, fac, fresh, guess, max_steps, pool) -> nw.NewtonSolution:
