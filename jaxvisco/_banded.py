@@ -14,8 +14,10 @@ without overlap (5 b JVPs of the residual, never a dense Jacobian). The
 border comes from ``m`` JVPs and ``m`` VJPs.
 
 The factorisation is a block LU without pivoting across blocks (partial pivoting inside each
-diagonal block), as a ``lax.scan`` over columns; global unknowns and, when periodic, the last two
-columns (which carry the wrap-around corners) form a border eliminated by a Schur complement.
+diagonal block), as a ``lax.scan`` over columns, as two scans from both ends towards the middle
+(:class:`_TwistLU`; :func:`factor_parallel` runs them on two cores) or partitioned for
+accelerators (:class:`_PartLU`); global unknowns and, when periodic, the last two columns
+(which carry the wrap-around corners) form a border eliminated by a Schur complement.
 """
 
 import contextlib
