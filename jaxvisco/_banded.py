@@ -385,10 +385,10 @@ def _twist_glue(xT, xS, xB):
     return jnp.concatenate([xT, xS, xB[::-1]], axis=0)
 
 
-def _stacked(F: _TwistLU, v: Array) -> Array:
-    """``mid @ v`` for the middle pair ``v`` (2, b, k) -> (2, b, k)."""
+def _stacked(M: Array, v: Array) -> Array:
+    """``M @ v`` (M (2b, 2b)) for the middle pair ``v`` (2, b, k) -> (2, b, k)."""
     b = v.shape[1]
-    return (F.mid @ v.reshape(HALF * b, -1)).reshape(v.shape)
+    return (M @ v.reshape(HALF * b, -1)).reshape(v.shape)
 
 
 @_columns
@@ -398,7 +398,7 @@ def _twist_solve(F: _TwistLU, r: Array) -> Array:
     Lt, Lb = F.top.lower, F.bot.lower  # (L_{k+1,k}, L_{k+2,k}); the bottom's S is (m+1, m)
     yS = jnp.stack([rS[0] - Lt[-1, 0] @ zT[-1] - Lt[-2, 1] @ zT[-2] - Lb[-1, 1] @ zB[-1],
                     rS[1] - Lt[-1, 1] @ zT[-1] - Lb[-1, 0] @ zB[-1] - Lb[-2, 1] @ zB[-2]])
-    xS = _stacked(F, yS)
+    xS = _stacked(F.mid, yS)
     xT = _u_solve(F.top, zT, after=(xS[0], xS[1]))
     xB = _u_solve(F.bot, zB, after=(xS[1], xS[0]))
     return _twist_glue(xT, xS, xB)
@@ -412,8 +412,7 @@ def _twist_solve_transpose(F: _TwistLU, r: Array) -> Array:
     Ut, Ub = F.top.upper, F.bot.upper  # (A''_{k,k+1}, A''_{k,k+2})
     yS = jnp.stack([rS[0] - Ut[-1, 0].T @ wT[-1] - Ut[-2, 1].T @ wT[-2] - Ub[-1, 1].T @ wB[-1],
                     rS[1] - Ut[-1, 1].T @ wT[-1] - Ub[-1, 0].T @ wB[-1] - Ub[-2, 1].T @ wB[-2]])
-    b = yS.shape[1]
-    xS = (F.mid.T @ yS.reshape(HALF * b, -1)).reshape(yS.shape)
+    xS = _stacked(F.mid.T, yS)
     xT = _lt_solve(F.top, wT, after=(xS[0], xS[1]))
     xB = _lt_solve(F.bot, wB, after=(xS[1], xS[0]))
     return _twist_glue(xT, xS, xB)
@@ -684,24 +683,36 @@ def _check_method(method):
     return method
 
 
+def _cuts(n_int: int) -> bool:
+    """Whether a band of ``n_int`` columns is long enough for the two-ended factorization
+    (two columns on each side of the middle pair)."""
+    return n_int >= 3 * HALF
+
+
 def _band_part(bands: Array, method: str, parts: int | None):
     n_int = bands.shape[0]
     parts = max(2, round(n_int ** 0.5)) if parts is None else parts
     if method == "partitioned" and _partition_sizes(n_int, parts)[0] >= 2:
         return _part_factor(bands, parts)
-    if method == "two-ended" and n_int >= 3 * HALF:
+    if method == "two-ended" and _cuts(n_int):
         return _twist_factor(bands)
     return _band_factor(bands)
 
 
-def _bordered(band, B, C, D, J: BandedJacobian | None) -> Factorization:
-    n, b, m = J.shape if J is not None else (0, 0, 0)
+def _border(band, B, C, D):
+    """``(A^{-1} B, LU of S = D - C A^{-1} B)`` for the factored band ``A``."""
     s = D.shape[0]
     AinvB = _solve_any(band, B) if s else B
     S = D - jnp.einsum("sjb,jbt->st", C, AinvB)
     S_lu, S_perm = _lu(S) if s else (S, jnp.zeros((0,), jnp.int32))
+    return AinvB, S_lu, S_perm
+
+
+def _factorization(J: BandedJacobian, band, B, C, border) -> Factorization:
+    n, b, m = J.shape
+    AinvB, S_lu, S_perm = border
     return Factorization(band=band, B=B, C=C, AinvB=AinvB, S_lu=S_lu, S_perm=S_perm, n=n, b=b,
-                         m=m, periodic=J is not None and J.periodic)
+                         m=m, periodic=J.periodic)
 
 
 def factor(J: BandedJacobian, *, method: str | None = None,
@@ -715,7 +726,8 @@ def factor(J: BandedJacobian, *, method: str | None = None,
     solve to round-off of each other."""
     method = _check_method(method)
     bands, B, C, D = _split(J)
-    return _bordered(_band_part(bands, method, parts), B, C, D, J)
+    band = _band_part(bands, method, parts)
+    return _factorization(J, band, B, C, _border(band, B, C, D))
 
 
 @functools.cache
@@ -760,15 +772,18 @@ def _bottom_program(bands, old):
     return _twist_bottom(bands)
 
 
-
 @_donating
 def _join_program(parts, old):
-    """The middle block and the border. Only what is new comes back: a factor passed
-    through a program would be copied."""
+    """``(mid, border)``: the middle block and the border. Only what is new comes back: a
+    factor passed through a program would be copied."""
     bands, B, C, D, top, bot = parts
     mid = _twist_mid(bands, top[1], bot[1])
-    F = _bordered(_TwistLU(top=top[0], bot=bot[0], mid=mid), B, C, D, None)
-    return mid, F.AinvB, F.S_lu, F.S_perm
+    return mid, _border(_TwistLU(top=top[0], bot=bot[0], mid=mid), B, C, D)
+
+
+def _joined(F: Factorization):
+    """The parts of two-ended factors that :func:`_join_program` makes, to donate to it."""
+    return F.band.mid, (F.AinvB, F.S_lu, F.S_perm)
 
 
 def factor_parallel(J: BandedJacobian, pool, *, old: Factorization | None = None
@@ -780,9 +795,7 @@ def factor_parallel(J: BandedJacobian, pool, *, old: Factorization | None = None
     the independent loops of one program one after the other on the CPU: separate programs
     on separate threads are what puts the two sweeps on two cores. ``old`` (factors of a
     Jacobian of the same shape, two-ended) is donated: the new factors take its memory."""
-    n, b, m = J.shape
-    n_int = n - (2 if J.periodic else 0)
-    if n_int < 3 * HALF:  # too short to cut: the scan
+    if not _cuts(J.shape[0] - (2 if J.periodic else 0)):  # too short: the scan
         return _scan_program(J)
     if old is not None and not isinstance(old.band, _TwistLU):
         raise ValueError("old factors must be two-ended")
@@ -793,11 +806,9 @@ def factor_parallel(J: BandedJacobian, pool, *, old: Factorization | None = None
         top = pool.submit(lambda: jax.block_until_ready(_top_program(bands, keep[0])))
         bot = jax.block_until_ready(_bottom_program(bands, keep[1]))
         top = top.result()
-    spare = None if old is None else (old.band.mid, old.AinvB, old.S_lu, old.S_perm)
-    mid, AinvB, S_lu, S_perm = _join_program((bands, B, C, D, top, bot), spare)
-    return Factorization(band=_TwistLU(top=top[0], bot=bot[0], mid=mid), B=B, C=C,
-                         AinvB=AinvB, S_lu=S_lu, S_perm=S_perm, n=n, b=b, m=m,
-                         periodic=J.periodic)
+    mid, border = _join_program((bands, B, C, D, top, bot),
+                                None if old is None else _joined(old))
+    return _factorization(J, _TwistLU(top=top[0], bot=bot[0], mid=mid), B, C, border)
 
 
 def parallel_programs(J: BandedJacobian, old: Factorization) -> list:
@@ -807,16 +818,15 @@ def parallel_programs(J: BandedJacobian, old: Factorization) -> list:
     zeros = lambda tree: jax.tree_util.tree_map(  # noqa: E731
         lambda x: np.zeros(x.shape, x.dtype), tree)
     J = zeros(jax.eval_shape(lambda J: J, J))
-    if not isinstance(old.band, _TwistLU):  # too short to cut
+    if not _cuts(J.shape[0] - (2 if J.periodic else 0)):  # too short: the scan
         return [(_scan_program, (J,))]
     parts = zeros(jax.eval_shape(_split, J))
     bands = parts[0]
     jobs = [(_split_program, (J,))] if J.periodic else []
     top = zeros(jax.eval_shape(_twist_top, bands))
     bot = zeros(jax.eval_shape(_twist_bottom, bands))
-    spare = (old.band.mid, old.AinvB, old.S_lu, old.S_perm)
     return jobs + [(_top_program, (bands, old.band.top)), (_bottom_program, (bands, old.band.bot)),
-                   (_join_program, ((*parts, top, bot), zeros(spare)))]
+                   (_join_program, ((*parts, top, bot), zeros(_joined(old))))]
 
 
 def _to_interior(F: Factorization, x: Array, y: Array):

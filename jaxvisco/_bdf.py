@@ -186,8 +186,8 @@ def _side_pool() -> ThreadPoolExecutor:
 
 # n b^3 above which a thread run factors two-ended on two cores: a factorization of about
 # 0.2 s here (12.7 n b^3 flops at 12-16 GFLOP/s), where the second core saves more than the
-# extra programs cost (measured: at 9 x 201, b = 44, the main job is 0.2 s slower with it;
-# at 22 x 1000 each factorization is 0.5 s faster)
+# extra programs cost (measured: at 9 x 201, b = 44, the main job steps 0.15 s slower with
+# it; at 22 x 1000 each factorization is 0.5 s faster)
 TWO_ENDED_WORK = 2e8
 
 
@@ -207,7 +207,9 @@ def factor_method(method: str | None, n: int = 0, b: int = 0) -> str:
 
 
 def _compile_side_by_side(ctx, fac, fresh, guess, max_steps, parallel) -> None:
-    """Compile the step's three programs before the first step, side by side: XLA compiles
+    """Compile the step's programs before the first step, side by side (the factorization, or
+    with ``parallel`` the Jacobian and :func:`jaxvisco._banded.factor_parallel`'s pieces;
+    the start; the iteration): XLA compiles
     without holding Python's lock, so the assembly (the largest program) compiles on one core
     while the start and the iteration are traced and compiled on the other. Each is traced
     here in turn, largest first (tracing needs the lock), and compiled in a thread. A
