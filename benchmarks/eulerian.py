@@ -10,6 +10,8 @@ scene to steady state against resolution.
 - steps: compile time, wall time per step, Newton iterations per step for the Fig. 3 scene
   (Oldroyd-B, lam = inf, G = 0.0119, Oh = 0.79, eps = 0.05, dt = 0.05) at 11 x 301, 11 x 801
   and 22 x 1000 (a few steps each; peak memory after each);
+- linear: the growth rate of an eps = 1e-4 thread with the default steps under each error
+  scale, against fixed steps and linear theory;
 - adaptive: the main job's scene (9 x 201) to steady with fixed steps and with adaptive
   steps, each change of the step control switched on in turn: steps, factorizations, Newton
   iterations, wall time and the time-step error of h_min(60) against dt -> 0;
@@ -38,6 +40,7 @@ Printed and saved as JSON; compare two runs as ratios on the same machine.
 import argparse
 import platform
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -124,14 +127,16 @@ def assembly(grids):
     return recs
 
 
-# The step control's changes of issue 13, switched on one at a time (each row keeps the
-# ones above it): integrator options of jaxvisco._bdf.integrate
+# The step control's changes of issues 13 and 29, switched on one at a time (each row keeps
+# the ones above it): integrator options of jaxvisco._bdf.integrate and the error scale
+STATE = {"error_scale": "state"}
 ADAPTIVE_STAGES = (
     ("error control only (before)", {"newton_safety": None, "hold": (1.0, 1.0),
-                                      "reuse_change": 0.2}),
-    ("+ Newton tolerance from the error", {"hold": (1.0, 1.0), "reuse_change": 0.2}),
-    ("+ hold band", {"reuse_change": 0.2}),
-    ("+ factors kept across a doubled step (defaults)", {}),
+                                      "reuse_change": 0.2}, STATE),
+    ("+ Newton tolerance from the error", {"hold": (1.0, 1.0), "reuse_change": 0.2}, STATE),
+    ("+ hold band", {"reuse_change": 0.2}, STATE),
+    ("+ factors kept across a doubled step", {}, STATE),
+    ("+ error relative to the deviation (defaults)", {}, {}),
 )
 
 
@@ -150,6 +155,45 @@ def _steady_run(n_xi, n_eta, **kw):
     return rec
 
 
+def linear(n_xi=61, n_eta=9, t_end=24.0, window=(12.0, 24.0)):
+    """The growth rate of a small (eps = 1e-4) perturbation with the default steps (rtol
+    1e-4 from dt = 0.05) under each error scale, against fixed dt = 0.05 and linear theory
+    (Newtonian: the Rayleigh-Chandrasekhar root 0.129127; Oldroyd-B lam = inf: the
+    Kelvin-Voigt 0.11860, which the window does not reach yet: a slower mode remains)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from helpers import linear_growth_rate
+
+    recs = []
+    for name, mat, G in (("newtonian", jv.Newtonian(0.79), 0.0),
+                         ("oldroyd-b lam=inf", fig3(), 0.0119)):
+        theory = linear_growth_rate(0.5, 0.79, G)
+        rates = {}
+        for label, kw in (("fixed dt 0.05", {"rtol": None}),
+                          ("rtol 1e-4, |u| scale (before)", {"rtol": 1e-4, **STATE}),
+                          ("rtol 1e-4, deviation scale (default)", {"rtol": 1e-4})):
+            t0 = time.perf_counter()
+            run = eu.collapse(mat, eps=1e-4, n_xi=n_xi, n_eta=n_eta, dt=0.05, t_end=t_end,
+                              steady_speed=1e-5, output_dt=0.5, **kw)
+            wall = time.perf_counter() - t0
+            O = run.output
+            m = (O["t"] >= window[0]) & (O["t"] <= window[1])
+            rate = float(np.polyfit(O["t"][m], np.log(1 - O["h_min"][m]), 1)[0])
+            rates[label] = rate
+            recs.append({"material": name, "steps": label, "rate": rate, "theory": theory,
+                         "error_vs_theory": rate / theory - 1,
+                         "error_vs_fixed": rate / rates["fixed dt 0.05"] - 1,
+                         "accepted_steps": int(len(run.history["t"]) - 1),
+                         "rejected": run.rejected, "wall_s_with_compile": wall})
+            r = recs[-1]
+            print(f"linear {name:<18} {label:<38} rate {rate:.6f}: {r['error_vs_theory']:+.2e} "
+                  f"vs theory, {r['error_vs_fixed']:+.2e} vs fixed, {r['accepted_steps']} "
+                  f"steps", flush=True)
+    return {"grid": f"{n_eta}x{n_xi}", "eps": 1e-4, "t_end": t_end, "window": list(window),
+            "runs": recs}
+
+
 def adaptive(n_xi=201, n_eta=9, rtols=(1e-4, 1e-5)):
     """What each change of the step control buys on the main job's scene (to steady), and
     the time-step error of h_min(60): against the dt -> 0 value from fixed steps 0.05 and
@@ -162,9 +206,9 @@ def adaptive(n_xi=201, n_eta=9, rtols=(1e-4, 1e-5)):
     rows = []
     fixed = _steady_run(n_xi, n_eta, dt=0.1)
     rows.append({"config": "fixed dt = 0.1 (the main job before)", "rtol": None, **fixed})
-    for name, opts in ADAPTIVE_STAGES:
+    for name, opts, kw in ADAPTIVE_STAGES:
         rows.append({"config": name, "rtol": 1e-4,
-                     **_steady_run(n_xi, n_eta, rtol=1e-4, integrator=dict(opts))})
+                     **_steady_run(n_xi, n_eta, rtol=1e-4, integrator=dict(opts), **kw)})
     for rtol in rtols[1:]:
         rows.append({"config": "defaults", "rtol": rtol, **_steady_run(n_xi, n_eta, rtol=rtol)})
     for r in rows:
@@ -209,8 +253,9 @@ def fig3_paper(n_xi=1000, n_eta=22, t_end=100.0, rtol=1e-4, assembly="chain", fa
 
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("--parts", nargs="+", default=["assembly", "steps", "minimal", "adaptive",
-                                                  "fig3", "fig3-scan", "fig3-coloured",
+    p.add_argument("--parts", nargs="+", default=["assembly", "steps", "minimal", "linear",
+                                                  "adaptive", "fig3", "fig3-scan",
+                                                  "fig3-coloured",
                                                   "scene", "convergence", "models", "extremes"])
     p.add_argument("--grids", nargs="+", default=["11x301", "11x801", "22x1000"])
     p.add_argument("--ladder", nargs="+",
@@ -292,6 +337,8 @@ def main():
 
     if "adaptive" in args.parts:
         out["adaptive"] = adaptive()
+    if "linear" in args.parts:
+        out["linear"] = linear()
     if "fig3" in args.parts:
         out["fig3_paper"] = fig3_paper()
     if "fig3-scan" in args.parts:

@@ -121,15 +121,16 @@ class Run(eqx.Module, strict=True):
 
 # The host driver's step, in three programs (:func:`jaxvisco._newton.host_solve`): the
 # assembly and factorization, the start (one residual) and the iteration. ``ctx`` is
-# ``(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, options)`` with the
-# residual, ``periodic`` and the Newton options (a sorted tuple of items) static, so that a
+# ``(residual, u, u_prev, g, t, dt, dt_prev, first, args, periodic, options, tol_u)`` with the
+# residual, ``periodic`` and the Newton options (a sorted tuple of items) static (``tol_u``,
+# Newton's tolerance per unknown, an array or None: see :func:`integrate`), so that a
 # second run of an equal residual (see :class:`jaxvisco._eulerian.Residual`) with other
 # ``args`` (parameter values) reuses the compiled code.
 
 def _context(ctx):
-    residual, u, up, g, t, dt, dtp, first, args, periodic, options = ctx
+    residual, u, up, g, t, dt, dtp, first, args, periodic, options, tol_u = ctx
     F, jac = _system(residual, u, up, g, t, dt, dtp, first)
-    return F, jac, g, args, periodic, nw.iteration_options(dict(options))
+    return F, jac, g, args, periodic, {**nw.iteration_options(dict(options)), "tol_u": tol_u}
 
 
 @solver_jit
@@ -172,10 +173,27 @@ def _refactor(ctx, s, fac, pool):
     return _refactor_program((ctx, s), fac)
 
 
-def _host_step(ctx, fac, fresh, guess, max_steps, pool) -> nw.NewtonSolution:
-    return nw.host_solve(lambda: _start_program(ctx, guess, fresh),
-                         lambda s, f: _refactor(ctx, s, f, pool),
-                         lambda s, f: _iterate_program(ctx, s, f), fac, max_steps=max_steps)
+def _host_step(ctx, fac, fresh, guess, max_steps, pool):
+    """``(solution, at)``: the Newton solution of the step and the iterate ``(u, g)`` of its
+    last factorization (None if it factored nothing), with which :func:`_refactor_at`
+    repeats that factorization."""
+    at = []
+
+    def refactor(s, f):
+        at.append((s.u, s.g))
+        return _refactor(ctx, s, f, pool)
+
+    sol = nw.host_solve(lambda: _start_program(ctx, guess, fresh), refactor,
+                        lambda s, f: _iterate_program(ctx, s, f), fac, max_steps=max_steps)
+    return sol, (at[-1] if at else None)
+
+
+def _refactor_at(ctx, at, fac, max_steps, pool):
+    """The factors that a step of context ``ctx`` computed at the iterate ``at = (u, g)``,
+    computed again (the same programs on the same inputs: the same bits)."""
+    s = nw.example_state(ctx[1], ctx[3], max_steps=max_steps)
+    s = s._replace(u=jnp.asarray(at[0]), g=jnp.asarray(at[1]))
+    return _refactor(ctx, s, fac, pool)[1]
 
 
 @functools.cache
@@ -229,6 +247,74 @@ def _compile_side_by_side(ctx, fac, fresh, guess, max_steps, parallel) -> None:
             d.result()
 
 
+ERROR_SCALES = ("state", "deviation")
+
+
+class Stepper(eqx.Module, strict=True):
+    """The driver's state after an accepted step: what a resumed run needs to repeat the
+    uninterrupted one step for step. ``times``/``states`` are the last (up to three)
+    accepted times and states (the predictor's and the interpolant's nodes), ``g`` the
+    last global unknowns, ``dt_prev`` the last step, ``dt_next`` the step the run takes
+    next (before the clip to ``t_end``), ``first`` whether no step has been taken;
+    ``reference`` and ``deviation`` the error scale's reference state and the largest
+    deviation from it so far, per state column (``error_scale="deviation"``, else None);
+    ``fac_coef`` the ``a0/dt`` of the held Jacobian factors (NaN: none usable) and
+    ``fac_at`` the step context and iterate they were computed at (a dict of arrays, or
+    None), from which a resumed run computes the same factors again."""
+
+    times: np.ndarray
+    states: np.ndarray
+    g: np.ndarray
+    dt_prev: float
+    dt_next: float
+    first: bool
+    reference: np.ndarray | None
+    deviation: np.ndarray | None
+    fac_coef: float
+    fac_at: dict | None
+
+    FIELDS = ("times", "states", "g", "dt_prev", "dt_next", "first", "reference",
+              "deviation", "fac_coef")
+    AT = ("u", "u_prev", "g", "t", "dt", "dt_prev", "first", "s_u", "s_g")
+
+    def arrays(self, prefix: str = "stepper_") -> dict:
+        """The state as named numpy arrays (for ``np.savez``); :meth:`from_arrays` reads
+        them back."""
+        out = {prefix + k: np.asarray(getattr(self, k)) for k in self.FIELDS
+               if getattr(self, k) is not None}
+        if self.fac_at is not None:
+            out.update({f"{prefix}at_{k}": np.asarray(v) for k, v in self.fac_at.items()})
+        return out
+
+    @classmethod
+    def from_arrays(cls, data, prefix: str = "stepper_") -> "Stepper | None":
+        """The state saved by :meth:`arrays` in ``data`` (a mapping), or None if it holds
+        none."""
+        if prefix + "times" not in data:
+            return None
+        get = lambda k: data[prefix + k] if prefix + k in data else None  # noqa: E731
+        at = None
+        if all(f"{prefix}at_{k}" in data for k in cls.AT):
+            at = {k: np.asarray(data[f"{prefix}at_{k}"]) for k in cls.AT}
+        return cls(times=np.asarray(get("times"), float), states=np.asarray(get("states")),
+                   g=np.asarray(get("g")), dt_prev=float(get("dt_prev")),
+                   dt_next=float(get("dt_next")), first=bool(get("first")),
+                   reference=get("reference"), deviation=get("deviation"),
+                   fac_coef=float(get("fac_coef")), fac_at=at)
+
+
+def deviation_scale(deviation, atol: float, rtol: float) -> np.ndarray:
+    """``atol + rtol D_j`` for each state column ``j``: the error scale of
+    ``error_scale="deviation"``, with ``D_j`` the largest ``|u - reference|`` of column ``j``
+    over the axial nodes and the accepted states so far."""
+    return atol + rtol * np.asarray(deviation)
+
+
+def _column_deviation(u, reference):
+    d = np.abs(np.asarray(u) - reference)
+    return d.reshape(-1, d.shape[-1]).max(axis=0) if d.ndim > 1 else d
+
+
 def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
               dt_min: float | None = None, dt_max: float | None = None,
               periodic: bool = False, events=(), rtol: float | None = None,
@@ -237,7 +323,8 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
               newton: dict | None = None, max_steps: int = 100_000,
               reuse_factors: bool = False, reuse_change: float | None = None,
               on_step=None, previous=None, error_weight=None,
-              factor: str | None = None) -> Run:
+              factor: str | None = None, error_scale: str = "state",
+              reference=None, deviation_floor: float = 0.0) -> Run:
     """Integrate from ``t0`` to ``t_end`` (see the module docstring).
 
     Newton starts each step from the quadratic extrapolation through the last three accepted
@@ -251,19 +338,28 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     i.e. ``err > (0.9/hold[0])^3``); a step that fails the error test is retried with ``dt f``
     (at most ``0.9 dt``) on the same factors, a step whose Newton solve fails with ``dt shrink``.
 
+    ``error_scale`` says what the error is measured against. ``"state"``: each unknown's
+    local error against ``atol + rtol |u|``. ``"deviation"``: against
+    ``atol + rtol D_j`` (:func:`deviation_scale`), ``D_j`` the largest deviation
+    ``|u - reference|`` (``reference`` default ``u0``) of state column ``j`` seen so far
+    over all rows: the error relative to what has changed since the start, so that a
+    perturbation of size eps is followed to ``rtol`` of itself, not of the O(1) state it
+    sits on. ``deviation_floor`` is the least ``D_j`` (a thread: the size of its initial
+    perturbation, so that the first steps, before anything has moved, are not held to
+    ``atol``).
+
     ``newton`` holds the iteration options of :func:`newton_solve` (a run is not
     differentiated: ``implicit`` and ``throw`` do not apply). With ``rtol`` and
     ``newton_safety``, the Newton tolerance follows the error tolerance unless ``newton``
-    sets it: the iteration stops when its step is below ``newton_safety (atol + rtol |u|)``
-    (RMS), with no separate residual test (``ftol = inf``), and the chord iteration
+    sets it: the iteration stops when its step is below ``newton_safety`` times the error
+    scale (RMS; ``newton_safety (atol + rtol |u|)`` for ``"state"``), with no separate
+    residual test (``ftol = inf``), and the chord iteration
     refactors only when the residual contracts by less than ``contraction = 0.7`` per
     iteration. It is then within ``rho / (1 - rho) newton_safety`` of its limit (``rho`` the
     contraction), at the default 0.1 at most 0.23 of the local error allowed per step and
     usually far less (``rho`` is below 0.1 on most steps): the error control, not Newton,
-    sets the accuracy. Measured on the Fig. 3 thread at rtol 1e-4: the plateau h_min moves
-    by 2e-6 between newton_safety 0.1 and 0.05 or full Newton tolerances, against a
-    time-step error of 2-4e-4, and Newton takes 1.7 iterations per step instead of 5.8.
-    Fixed steps keep Newton's own tolerances (there is no error estimate to tie them to).
+    sets the accuracy. Fixed steps keep Newton's own tolerances (there is no error estimate
+    to tie them to).
 
     ``reuse_factors`` (with ``newton={"chord": True}``) starts each step's Newton iteration
     from the previous step's Jacobian factors instead of refactoring at the predictor; they
@@ -275,17 +371,19 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     is the cheaper trade.
     The converged solution meets the same Newton tolerances either way: only the number of
     factorizations (the expensive part at large grids) changes.
-    ``on_step(t, u, g, newton_iterations, factorizations, dt_next)`` is called after every
-    accepted step (progress, checkpoints; ``dt_next`` is the step the run takes next, before
-    the clip to ``t_end``).
+    ``on_step(t, u, g, newton_iterations, factorizations, dt_next, stepper)`` is called
+    after every accepted step (progress, checkpoints; ``dt_next`` is the step the run takes
+    next, before the clip to ``t_end``; ``stepper`` the :class:`Stepper` after it).
     ``error_weight`` (broadcastable to ``u``) weights the unknowns in the error estimate's
     mean: 0 leaves out algebraic unknowns of a higher-index system, on which the Milne
     estimate is not O(dt^3).
     ``factor`` picks the Jacobian's factorization (:data:`jaxvisco._banded.METHODS`; default
     :func:`factor_method`: on a CPU with two cores and a large band the two-ended block LU,
     whose top and bottom sweeps run side by side).
-    ``previous = (u_prev, dt_prev)`` resumes a run mid-way: the first step is then BDF2 on
-    the saved previous state instead of BDF1, so a resumed run repeats an uninterrupted one.
+    ``previous`` (a :class:`Stepper`, as ``on_step`` received it) resumes a run mid-way from
+    its last state (``u0``, ``g0`` and ``t0`` are then taken from it): the same predictor,
+    error scale, step and Jacobian factors as the uninterrupted run had, so that it repeats
+    that run step for step.
     """
     if not (t_end > t0 and dt0 > 0):
         raise ValueError("need t_end > t0 and dt0 > 0")
@@ -295,6 +393,10 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         raise ValueError(f"newton_safety must be positive (or None), got {newton_safety}")
     if reuse_change is not None and not reuse_change >= 0:
         raise ValueError(f"reuse_change must be >= 0, got {reuse_change}")
+    if error_scale not in ERROR_SCALES:
+        raise ValueError(f"error_scale must be one of {ERROR_SCALES}, got {error_scale!r}")
+    if previous is not None and not isinstance(previous, Stepper):
+        raise TypeError(f"previous must be a Stepper (from on_step), got {type(previous)}")
     weight = None  # error_weight broadcast to u and normalised to sum 1
     if error_weight is not None:
         w = np.broadcast_to(np.asarray(error_weight, float), np.shape(u0))
@@ -304,7 +406,9 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     dt_min = dt0 * 1e-6 if dt_min is None else dt_min
     dt_max = (t_end - t0) if dt_max is None else dt_max
     newton_kw = dict(newton or {})
+    weighted_newton = False  # Newton's step test per unknown on the deviation scale
     if rtol is not None and newton_safety is not None:
+        weighted_newton = error_scale == "deviation" and not {"rtol", "atol"} & set(newton_kw)
         newton_kw = {"rtol": newton_safety * rtol, "atol": newton_safety * atol,
                      "ftol": float("inf"), "contraction": 0.7, **newton_kw}
     if reuse_change is None:
@@ -315,32 +419,67 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     compiled = []
     method = factor_method(factor, *np.shape(u0))
     pool = _side_pool() if method == "two-ended" else None
+    f64 = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
 
-    def step(u, up, g, t, dt, dtp, first, args, fac, fresh, guess):
-        ctx = (residual, u, up, g, t, dt, dtp, first, args, periodic, options)
+    def context(u, up, g, t, dt, dtp, first, tol_u):
+        # times as arrays: Python floats would be static under filter_jit (one compile per dt)
+        return (residual, u, up, g, f64(t), f64(dt), f64(dtp), jnp.asarray(first), args,
+                periodic, options, tol_u)
+
+    def step(ctx, fac, fresh, guess):
         if not compiled:
             _compile_side_by_side(ctx, fac, fresh, guess, max_iterations, pool is not None)
             compiled.append(True)
         return _host_step(ctx, fac, fresh, guess, max_iterations, pool)
 
-    ts, us, gs, its, dts = [t0], [np.asarray(u0)], [np.asarray(g0)], [0], [0.0]
-    nfs = [0]
     fac = bd.placeholder(*np.shape(u0), np.shape(g0)[0], periodic=periodic,
                          dtype=jnp.asarray(u0).dtype, method=method)
-    fac_coef = None  # a0/dt the held factors were computed at; None: nothing usable held
+    fac_coef, fac_at = None, None  # a0/dt of the held factors (None: nothing usable held)
+    deviation = ref = None
+    if previous is None:
+        ts, us, gs = [t0], [np.asarray(u0)], [np.asarray(g0)]
+        dt, dt_prev, first = dt0, dt0, True
+        if error_scale == "deviation":
+            ref = np.asarray(u0 if reference is None else reference)
+            deviation = np.maximum(_column_deviation(u0, ref), deviation_floor)
+    else:
+        ts, us = [float(x) for x in previous.times], list(np.asarray(previous.states))
+        gs = [np.asarray(previous.g)] * len(ts)
+        t0, dt, dt_prev, first = ts[-1], previous.dt_next, previous.dt_prev, previous.first
+        if not t_end > t0:
+            raise ValueError(f"the saved state is at t = {t0:.6g}: t_end = {t_end} is not later")
+        if error_scale == "deviation":
+            if previous.reference is None or previous.deviation is None:
+                raise ValueError("previous holds no deviation scale (it is of a run with "
+                                 "error_scale='state')")
+            ref, deviation = np.asarray(previous.reference), np.asarray(previous.deviation)
+        if np.isfinite(previous.fac_coef) and previous.fac_at is not None:
+            a = previous.fac_at
+            fac_ctx = context(jnp.asarray(a["u"]), jnp.asarray(a["u_prev"]),
+                              jnp.asarray(a["g"]), a["t"], a["dt"], a["dt_prev"],
+                              bool(a["first"]), None)
+            fac = _refactor_at(fac_ctx, (a["s_u"], a["s_g"]), fac, max_iterations, pool)
+            fac_coef, fac_at = previous.fac_coef, dict(a)
+    n_hist = len(ts)  # the entries before this run's first step (kept out of its Run)
+    its, dts, nfs = [0] * n_hist, [0.0] * n_hist, [0] * n_hist
     # strongly typed (through numpy): a weakly typed u0 (``jnp.full(shape, 1.0)``) would give
     # the step's programs a signature the later steps do not share (one more compile each)
-    u, g = jnp.asarray(np.asarray(u0)), jnp.asarray(np.asarray(g0))
-    u_prev, t, dt, dt_prev, first = u, t0, dt0, dt0, True
-    if previous is not None:
-        u_prev, dt_prev, first = jnp.asarray(np.asarray(previous[0])), float(previous[1]), False
+    u, g = jnp.asarray(us[-1]), jnp.asarray(gs[-1])
+    u_prev = jnp.asarray(us[-2]) if len(us) >= 2 else u
     rejected, status, message, event = 0, RunStatus.COMPLETED, f"reached t_end = {t_end}", -1
-    # times as arrays: Python floats would be static under filter_jit (one compile per dt)
-    f64 = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
+
+    def stepper():
+        return Stepper(times=np.array(ts[-3:]), states=np.stack(us[-3:]), g=gs[-1],
+                       dt_prev=float(dt_prev), dt_next=float(dt), first=first,
+                       reference=ref, deviation=deviation,
+                       fac_coef=np.nan if fac_coef is None else float(fac_coef),
+                       fac_at=fac_at)
+
     start = time.perf_counter()
     for _ in range(max_steps):
-        if t >= t_end - 1e-12 * max(1.0, abs(t_end)):
+        if t0 >= t_end - 1e-12 * max(1.0, abs(t_end)):
             break
+        t = t0
         dt = min(dt, t_end - t, dt_max)
         a0 = float(bdf2_coefficients(dt, dt_prev, first, xp=np)[0])
         fresh = not (reuse_factors and fac_coef is not None
@@ -355,17 +494,29 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         else:
             w = dt / dt_prev
             pred = us[-1] if first else us[-1] + w * (us[-1] - np.asarray(u_prev))
+        scale = None
+        if deviation is not None and rtol is not None:
+            scale = np.broadcast_to(deviation_scale(deviation, atol, rtol), np.shape(u))
+        # Newton to a fraction of the largest column's scale: its error then stays below
+        # the error test's on that column, where the perturbation lives (per column, the
+        # chord iteration would chase columns that barely move: 30% more factorizations
+        # in the main job)
+        tol_u = (jnp.full(np.shape(u), newton_safety * float(np.max(scale)))
+                 if weighted_newton else None)
         # ``first`` traced too: one compiled step serves the BDF1 start and the BDF2 steps
-        sol = step(u, u_prev, g, f64(t), f64(dt), f64(dt_prev), jnp.asarray(first), args,
-                      fac, jnp.asarray(fresh), pred)
+        ctx = context(u, u_prev, g, t, dt, dt_prev, first, tol_u)
+        sol, at = step(ctx, fac, jnp.asarray(fresh), pred)
         # ``fac`` was donated: hold the returned factors; they belong to this step's a0/dt
         # when the step factored (at the start or inside Newton)
         fac = sol.factors
         # host-side checks in numpy: eager jnp would compile each operation on its own
         u_new = np.asarray(sol.u)
         converged = int(sol.result) == SUCCESS and bool(np.all(np.isfinite(u_new)))
-        if converged and int(sol.factorizations) > 0:
+        if converged and at is not None:
             fac_coef = a0 / dt
+            fac_at = {"u": np.asarray(u), "u_prev": np.asarray(u_prev), "g": np.asarray(g),
+                      "t": t, "dt": dt, "dt_prev": dt_prev, "first": first,
+                      "s_u": np.asarray(at[0]), "s_g": np.asarray(at[1])}
         if not converged and not fresh:
             fac_coef = None  # retry the same step with a fresh Jacobian before shrinking
             continue
@@ -373,7 +524,8 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         if ok and rtol is not None and len(ts) >= 3:
             # Milne device: for constant steps the BDF2 local error is
             # (2/9) / (1 + 2/9) = 2/11 of the corrector-predictor difference.
-            scale = atol + rtol * np.abs(u_new)
+            if scale is None:
+                scale = atol + rtol * np.abs(u_new)
             e2 = (2 / 11 * (u_new - pred) / scale) ** 2
             err = float(np.sqrt(np.mean(e2) if weight is None else np.sum(weight * e2)))
             ok = err <= 1.0
@@ -391,8 +543,10 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
                 break
             continue
         u_prev, u, g = u, sol.u, sol.g
-        t, dt_prev, first = t + dt, dt, False
-        ts.append(t)
+        t0, dt_prev, first = t + dt, dt, False
+        if deviation is not None:
+            deviation = np.maximum(deviation, _column_deviation(u_new, ref))
+        ts.append(t0)
         us.append(u_new)
         gs.append(np.asarray(g))
         its.append(int(sol.iterations))
@@ -405,17 +559,18 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         else:
             dt = min(dt * grow, dt0)
         if on_step is not None:
-            on_step(t, u, g, int(sol.iterations), int(sol.factorizations), dt)
-        hit = [i for i, ev in enumerate(events) if bool(ev(t, u, g))]
+            on_step(t0, u, g, int(sol.iterations), int(sol.factorizations), dt, stepper())
+        hit = [i for i, ev in enumerate(events) if bool(ev(t0, u, g))]
         if hit:
-            status, message, event = RunStatus.EVENT, f"event {hit[0]} at t = {t:.6g}", hit[0]
+            status, message, event = RunStatus.EVENT, f"event {hit[0]} at t = {t0:.6g}", hit[0]
             break
     else:
-        status, message = RunStatus.FAILED, f"max_steps = {max_steps} reached at t = {t:.6g}"
-    return Run(t=np.array(ts), u=np.stack(us), g=np.stack(gs), newton_iterations=np.array(its),
-               factorizations=np.array(nfs), dt=np.array(dts), rejected=rejected,
-               status=status, event=event, message=message,
-               wall_time=time.perf_counter() - start)
+        status, message = RunStatus.FAILED, f"max_steps = {max_steps} reached at t = {t0:.6g}"
+    k = n_hist - 1  # the run's own entries, from its start state on
+    return Run(t=np.array(ts[k:]), u=np.stack(us[k:]), g=np.stack(gs[k:]),
+               newton_iterations=np.array(its[k:]), factorizations=np.array(nfs[k:]),
+               dt=np.array(dts[k:]), rejected=rejected, status=status, event=event,
+               message=message, wall_time=time.perf_counter() - start)
 
 
 def integrate_fixed(residual, u0, g0, args, *, t0, dt, n_steps: int, periodic: bool = False,

@@ -81,8 +81,8 @@ def _lam(text):
     return _real(positive=True)(text)
 
 
-OUTPUT_FILES = ("arguments.json", "checkpoint.npz", "history.csv", "snapshots.npz",
-                "summary.json")
+OUTPUT_FILES = ("arguments.json", "checkpoint.npz", "history.csv", "output.csv",
+                "snapshots.npz", "summary.json")
 LOCK = ".jaxvisco.lock"
 
 
@@ -239,19 +239,30 @@ def cmd_equilibrium(args) -> int:
     return 0 if res.status == "completed" else 3
 
 
-THREAD_MODELS = ("newtonian", "oldroyd-b", "johnson-segalman", "fene-p", "fene-cr", "giesekus")
-# the material flags each thread model reads (beyond --Oh)
-MODEL_FLAGS = {"newtonian": (), "oldroyd-b": ("G", "lam"),
+# the material flags each thread model reads (beyond --Oh); the elastic solids
+# (neo-hookean, mooney-rivlin, gent) have lam = inf and take no --lam
+MODEL_FLAGS = {"newtonian": (), "oldroyd-b": ("G", "lam"), "oldroyd-a": ("G", "lam"),
                "johnson-segalman": ("G", "lam", "a"), "fene-p": ("G", "lam", "L"),
-               "fene-cr": ("G", "lam", "L"), "giesekus": ("G", "lam", "alpha")}
+               "fene-cr": ("G", "lam", "L"), "giesekus": ("G", "lam", "alpha"),
+               "ptt": ("G", "lam", "epsilon", "xi"), "ptt-linear": ("G", "lam", "epsilon", "xi"),
+               "rolie-poly": ("G", "lam", "tau_R", "beta", "delta"),
+               "neo-hookean": ("G",), "mooney-rivlin": ("G", "C2"), "gent": ("G", "L")}
+THREAD_MODELS = tuple(MODEL_FLAGS)
+# models whose relaxation is always finite: no method II (which needs lam = inf)
+FINITE_LAM = ("ptt", "ptt-linear", "rolie-poly")
+MATERIAL_FLAGS = ("G", "lam", "a", "L", "alpha", "epsilon", "xi", "tau_R", "beta", "delta",
+                  "C2")
 FLAG = {"G": "--G", "lam": "--lam", "a": "--a", "L": "--L", "alpha": "--alpha", "Oh": "--Oh",
+        "epsilon": "--epsilon", "xi": "--xi", "tau_R": "--tau-R", "beta": "--beta",
+        "delta": "--delta", "C2": "--C2",
         "nxi": "--nxi", "neta": "--neta", "eps": "--eps", "dt": "--dt", "t_end": "--t-end",
         "rtol": "--rtol", "dt_max": "--dt-max", "steady_speed": "--steady-speed",
         "steady_window": "--steady-window", "h_break": "--h-break",
         "checkpoint_every": "--checkpoint-every", "checkpoint_steps": "--checkpoint-steps",
         "checkpoint_dt": "--checkpoint-dt", "polymer_field": "--polymer-field",
         "method": "--method", "model": "--model", "max_steps": "--max-steps",
-        "energy_rtol": "--energy-rtol", "max_memory": "--max-memory"}
+        "energy_rtol": "--energy-rtol", "max_memory": "--max-memory",
+        "output_dt": "--output-dt"}
 # Method II keeps fixed steps by default (those of before: dt 0.1 to t = 60). Its adaptive
 # steps (the error estimate on positions only, MixedScene.error_weight) are measured on the
 # Fig. 3 scene alone (94 steps to t = 60, h_min 2e-6 from fixed steps): opt-in for now.
@@ -276,16 +287,41 @@ def _thread_material(args):
     import jaxvisco
 
     given = getattr(args, "_given", set())
-    extra = [FLAG[k] for k in ("G", "lam", "a", "L", "alpha")
+    extra = [FLAG[k] for k in MATERIAL_FLAGS
              if k in given and k not in MODEL_FLAGS[args.model]]
     if extra:
         raise CLIError(f"{', '.join(extra)} {'does' if len(extra) == 1 else 'do'} not apply to "
-                       f"--model {args.model}")
+                       f"--model {args.model}"
+                       + (" (an elastic solid: lam = inf)" if "--lam" in extra
+                          and args.model in ENERGIES else ""))
     lam = math.inf if args.lam == "inf" else float(args.lam)
+    if args.model in FINITE_LAM and math.isinf(lam):
+        raise CLIError(f"--model {args.model} needs a finite --lam (its relaxation law has no "
+                       f"elastic limit here; use oldroyd-b or an elastic model for lam = inf)")
     if args.model == "newtonian":
         return jaxvisco.Newtonian(args.Oh)
     if args.model == "oldroyd-b":
         return jaxvisco.OldroydB(args.G, lam, args.Oh)
+    if args.model == "oldroyd-a":
+        return jaxvisco.OldroydA(args.G, lam, args.Oh)
+    if args.model in ("ptt", "ptt-linear"):
+        return jaxvisco.PTT(args.G, lam, args.epsilon, args.xi, args.Oh,
+                            kind="linear" if args.model == "ptt-linear" else "exponential")
+    if args.model == "rolie-poly":
+        if not args.tau_R < lam:
+            raise CLIError(f"--tau-R {args.tau_R:g} must be below --lam {lam:g} (the Rouse "
+                           f"time is shorter than the reptation time)")
+        return jaxvisco.RoliePoly(args.G, lam, args.tau_R, args.beta, args.delta, args.Oh)
+    if args.model == "neo-hookean":
+        return jaxvisco.Material(energy=jaxvisco.NeoHookean(args.G), eta_s=args.Oh)
+    if args.model == "mooney-rivlin":
+        if not 0 <= args.C2 < 0.5:
+            raise CLIError("--C2 must satisfy 0 <= C2 < 0.5 (in units of --G: C1 = G (1/2 - "
+                           "C2), so that the small-strain modulus is G)")
+        return jaxvisco.Material(energy=jaxvisco.MooneyRivlin(args.G * (0.5 - args.C2),
+                                                              args.G * args.C2), eta_s=args.Oh)
+    if args.model == "gent":
+        return jaxvisco.Material(energy=jaxvisco.Gent(args.G, args.L), eta_s=args.Oh)
     if args.model == "johnson-segalman":
         return jaxvisco.JohnsonSegalman(args.G, lam, args.a, args.Oh)
     if args.model == "fene-p":
@@ -444,7 +480,7 @@ def _collapse(args) -> int:
                   checkpoint_steps=args.checkpoint_steps, checkpoint_dt=args.checkpoint_dt,
                   max_steps=args.max_steps, history_file=out / "history.csv",
                   handle_signals=True, resume=out / "checkpoint.npz" if resume else None,
-                  progress=progress)
+                  progress=progress, output_dt=args.output_dt)
         try:
             if method == "mixed":
                 run = collapse_mixed(material, **kw)
@@ -454,6 +490,12 @@ def _collapse(args) -> int:
             raise CLIError(_as_flags(str(e))) from None
         H = run.history
         np.savez(out / "snapshots.npz", t=run.snapshot_times, u=run.snapshots)
+        written = ["history.csv"]
+        if run.output is not None:
+            cols = list(run.output)
+            np.savetxt(out / "output.csv", np.column_stack([run.output[k] for k in cols]),
+                       delimiter=",", header=",".join(cols), comments="")
+            written.append("output.csv")
         paths = collapse_figures(run, material, out)
         summary = {"method": method, "model": args.model,
                    **{k: getattr(args, k) for k in MODEL_FLAGS[args.model]},
@@ -474,7 +516,7 @@ def _collapse(args) -> int:
         print(f"  {run.message}: saved; continue with jaxvisco collapse --resume {out}",
               file=sys.stderr, flush=True)
         return 130
-    print(f"  {run.status}: {run.message}; wrote {out}/history.csv, summary.json, "
+    print(f"  {run.status}: {run.message}; wrote {out}/{', '.join(written)}, summary.json, "
           f"snapshots.npz, checkpoint.npz, {', '.join(p.name for p in paths)}")
     return 0 if run.status in ("steady", "breakup", "completed", "singular-map") else 3
 
@@ -582,6 +624,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="FENE extensibility (L^2 > 3)")
     c.add_argument("--alpha", type=_real(lower=0.0, upper=1.0), default=0.2,
                    help="Giesekus mobility")
+    c.add_argument("--epsilon", type=_real(lower=0.0), default=0.1,
+                   help="PTT extensibility parameter")
+    c.add_argument("--xi", type=_real(lower=0.0, upper=2.0), default=0.0,
+                   help="PTT slip parameter (the Gordon-Schowalter xi)")
+    c.add_argument("--tau-R", type=positive, default=0.05,
+                   help="Rolie-Poly Rouse time (below --lam, the reptation time)")
+    c.add_argument("--beta", type=_real(lower=0.0), default=0.0,
+                   help="Rolie-Poly convective constraint release")
+    c.add_argument("--delta", type=real, default=-0.5, help="Rolie-Poly CCR exponent")
+    c.add_argument("--C2", type=_real(lower=0.0), default=0.1,
+                   help="Mooney-Rivlin C2 in units of --G (C1 = G (1/2 - C2))")
     c.add_argument("--eps", type=real, default=0.05, help="perturbation amplitude")
     c.add_argument("--nxi", type=count(5), default=201,
                    help="xi points (Fig. 3: 101 under-resolves the thread/drop junction)")
@@ -594,9 +647,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--max-steps", type=count(1), default=100_000,
                    help="most accepted steps; a run that cannot reach --t-end is refused")
     c.add_argument("--rtol", type=_rtol, default=1e-4,
-                   help="adaptive steps by local error control, --dt the first (Fig. 3 at "
-                        "1e-4: 214 steps to steady, h_min(60) 1.9e-4 off); off: fixed steps "
-                        "(the default of --method mixed, with --dt 0.1 --t-end 60)")
+                   help="adaptive steps: the local error relative to the largest change "
+                        "of each field since the start, --dt the first step; off: fixed "
+                        "steps (the default of --method mixed, with --dt 0.1 --t-end 60)")
+    c.add_argument("--output-dt", type=positive, default=None,
+                   help="also write output.csv: the history's diagnostics every this much "
+                        "time, from BDF2's interpolant (the steps are not forced onto it)")
     c.add_argument("--dt-max", type=positive, default=None,
                    help="largest step with --rtol (default 10)")
     c.add_argument("--steady-speed", type=positive, default=1e-5,

@@ -403,8 +403,11 @@ def cmd_fit(args) -> int:
     for n in per:
         if n not in names:
             raise CLIError(f"--per-experiment {n}: name it in --fit as well")
+    mode_names = _mode_names(modes)
     for n in names:
         base, at, k = n.partition("@")
+        if base in mode_names or (modes == "auto" and _numbered(base)):
+            continue  # a mode's parameter (refused below with --modes auto)
         if base not in fields:
             raise CLIError(f"model {args.model} has no parameter {base!r} "
                            f"({', '.join(fields)})")
@@ -415,9 +418,15 @@ def cmd_fit(args) -> int:
         raise CLIError("a parameter is fitted either shared (NAME) or per data set (NAME@k)")
     fixed = _assignments(args.fixed, "--fixed")
     init = _assignments(args.init, "--init")
+    numbered = sorted(n for n in {*names, *fixed, *init} if _numbered(n))
+    if modes == "auto" and numbered:
+        raise CLIError(f"{', '.join(numbered)}: with --modes auto the number of modes is "
+                       f"chosen by the fit; name G_k and lam_k with --modes N")
     for n in list(fixed) + list(init):
-        if n not in fields:
-            raise CLIError(f"model {args.model} has no parameter {n!r} ({', '.join(fields)})")
+        if n not in fields and n not in mode_names:
+            raise CLIError(f"model {args.model} has no parameter {n!r} ({', '.join(fields)}"
+                           + (f"; with --modes {modes}: G_1 .. G_{modes}, lam_1 .. "
+                              f"lam_{modes}" if mode_names else "") + ")")
     if set(fixed) & bases:
         raise CLIError("a parameter cannot be both fitted and fixed")
     if args.model in NO_SOLVENT:
@@ -426,11 +435,12 @@ def cmd_fit(args) -> int:
     if modes is not None:
         if per or any("@" in n for n in names):
             raise CLIError("--modes fits one spectrum for all data sets (no NAME@k)")
-        extra = set(names) - {"G", "lam", "eta_s"}
-        if extra or set(fixed) - {"eta_s"} or init:
-            raise CLIError("with --modes the moduli and times of all modes are fitted (and "
-                           "eta_s for oldroyd-b unless --fixed eta_s=...); --fit, --fixed "
-                           "and --init take nothing else")
+        extra = set(names) - {"G", "lam", "eta_s", *mode_names}
+        if extra or set(fixed) - {"eta_s", *mode_names} or set(init) - set(mode_names):
+            raise CLIError(f"with --modes, --fit, --fixed and --init take the modes' "
+                           f"parameters (G and lam: all of them; G_k, lam_k: one of them"
+                           f"{', k = 1 .. ' + str(modes) if mode_names else ''}) and eta_s "
+                           f"(oldroyd-b)")
     to_stdout = args.json == "-"
     for flag, target in (("--json", None if to_stdout else args.json), ("--plot", args.plot)):
         if target:
@@ -515,7 +525,7 @@ def cmd_fit(args) -> int:
         with cacheable(cache) if cache else contextlib.nullcontext():
             res, shown, spectrum, names = _run_fit(args, model if modes is None else None,
                                                    exps, names, modes, fixed, given, what,
-                                                   note, say)
+                                                   note, say, init=init)
     except ValueError as e:  # a start outside the bounds, too few data for the modes, ...
         raise CLIError(str(e)) from None
     wall = time.perf_counter() - t0
@@ -602,7 +612,33 @@ def cmd_fit(args) -> int:
     return 0 if bool(res.converged) and all(res.determined.values()) else 3
 
 
-def _run_fit(args, model, exps, names, modes, fixed, given, what, note, say):
+def _numbered(name: str) -> bool:
+    """``G_k`` or ``lam_k``: a parameter of one mode of a spectrum."""
+    base, _, k = name.partition("_")
+    return base in ("G", "lam") and k.isdigit()
+
+
+def _mode_names(modes) -> tuple:
+    """``G_1 .. G_N, lam_1 .. lam_N`` for ``--modes N`` (none for auto or without modes)."""
+    if not isinstance(modes, int):
+        return ()
+    return tuple(f"{p}_{k}" for p in ("G", "lam") for k in range(1, modes + 1))
+
+
+def _held_modes(names, fixed, modes) -> dict:
+    """The modes' parameters held in a spectrum fit: those of ``--fixed``, and, when
+    ``--fit`` names single modes' parameters, every mode parameter it does not name (held at
+    its start, or its --init value); ``G``/``lam`` in ``--fit`` name all moduli/times."""
+    held = {n: v for n, v in fixed.items() if n != "eta_s"}
+    listed = {n for n in names if n != "eta_s"}
+    if listed - {"G", "lam"}:
+        fitted = {m for n in listed for m in (
+            [f"{n}_{k}" for k in range(1, modes + 1)] if n in ("G", "lam") else [n])}
+        held.update({n: None for n in _mode_names(modes) if n not in fitted and n not in held})
+    return held
+
+
+def _run_fit(args, model, exps, names, modes, fixed, given, what, note, say, init=None):
     """The fit itself (one material, or a spectrum of ``modes``): the result, display names,
     the spectrum (or None) and the fitted names in display order."""
     import jaxvisco
@@ -630,14 +666,16 @@ def _run_fit(args, model, exps, names, modes, fixed, given, what, note, say):
             exps, modes, eta_s=eta_s, criterion=args.criterion, method=args.method,
             max_steps=max(args.max_steps, 400), absolute_sigma=args.absolute_sigma,
             weighting="relative" if "weighting" not in given else args.weighting,
-            callback=progress)
+            callback=progress, fixed=_held_modes(names, fixed, modes) or None,
+            init={n: v for n, v in (init or {}).items()} or None)
         res = spectrum.result
-        lam = [float(res.values[f"modes.{k}.lam"]) for k in range(spectrum.n_modes)]
+        lam = [float(res.model.modes[k].lam) for k in range(spectrum.n_modes)]
         rank = {k: r for r, k in enumerate(np.argsort(lam))}
         shown = {}
         for k in range(spectrum.n_modes):
             for p in ("G", "lam"):
-                shown[f"modes.{k}.{p}"] = f"{p}_{rank[k] + 1}"
+                if f"modes.{k}.{p}" in res.values:  # held ones are not fitted
+                    shown[f"modes.{k}.{p}"] = f"{p}_{rank[k] + 1}"
         if eta_s is None:
             shown["eta_s"] = "eta_s"
         shown = dict(sorted(shown.items(), key=lambda kv: _display_key(kv[1])))

@@ -498,7 +498,7 @@ def _diagnostics(scene: Scene, u, material) -> dict:
 def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
              n_eta: int = 11, dt: float = 0.05, t_end: float = 200.0,
              dt_min: float | None = None, dt_max: float | None = None,
-             rtol: float | None = None, atol: float = 1e-6, h_break: float = 0.02,
+             rtol: float | None = None, atol: float | None = None, h_break: float = 0.02,
              steady_speed: float = 1e-6, snapshot_every: int = 50, newton: dict | None = None,
              reuse_factors: bool = True, checkpoint=None, checkpoint_every: float = 30.0,
              resume=None, progress=None, polymer_field: str = "auto",
@@ -507,12 +507,14 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
 
     BDF2 with step ``dt`` (halved on Newton failure down to ``dt_min``, grown back after).
     With ``rtol`` the step follows the local error estimate instead (Milne device, RMS of the
-    components weighted by ``atol + rtol |u|``; ``dt`` is then the first step and ``dt_max``
-    the largest, default 10), held unless a change is worth a refactorization, and Newton's
-    tolerance follows the error tolerance (see :func:`jaxvisco._bdf.integrate`). Measured on
-    the Fig. 3 scene (9 x 201, from dt = 0.05): rtol = 1e-4 is steady (speed 1e-5) in 214
-    steps against 1672 at dt = 0.1, with h_min(60) 1.9e-4 from the dt -> 0 value (6.4e-5 at
-    dt = 0.1; ``benchmarks/eulerian.py``, part ``adaptive``). With ``lam = inf`` the
+    components weighted by ``atol + rtol D``, ``D`` the largest change of that state column
+    since the start, at least the initial perturbation: ``error_scale="deviation"``, so that
+    an eps = 1e-4 thread grows at its linear rate to 1e-4 rather than to 1%; ``"state"``
+    weighs by ``atol + rtol |u|`` as before, ``atol`` then 1e-6 by default). ``dt`` is then
+    the first step and ``dt_max`` the largest, default 10; the step is held unless a change
+    is worth a refactorization, and Newton's tolerance follows the error tolerance (see
+    :func:`jaxvisco._bdf.integrate`). ``benchmarks/eulerian.py`` (parts ``linear`` and
+    ``adaptive``) measures what each choice costs and buys. With ``lam = inf`` the
     conformation tensor remembers the whole history, so the time-step error of the fast
     collapse stays in the final shape: choose ``dt`` (or ``rtol``) for the collapse, not for
     the plateau. ``reuse_factors`` starts each step's chord Newton iteration
@@ -527,13 +529,14 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
     ``checkpoint`` (a file path) the run state is written there at the start, every
     ``checkpoint_every`` seconds of wall time and at the end; ``resume`` (such a file)
     continues a run where its checkpoint left it, refusing a checkpoint of another scene,
-    material or time stepping: for fixed steps the same steps, with the same result to the
-    Newton tolerance (the resumed run refactors at its first step); with ``rtol`` it goes on
-    with the step it had, but its predictor and error estimate start afresh, so its steps
-    differ from an uninterrupted run's within the error tolerance. ``run_options`` are those
-    of :func:`jaxvisco._threadrun.drive`: ``checkpoint_steps``, ``checkpoint_dt``,
-    ``history_file``, ``steady_window``, ``integrator``, ``energy_rtol``, ``max_steps``,
-    ``handle_signals``. ``polymer_field`` chooses labels
+    material or time stepping: the checkpoint holds the step controller (the last three
+    states, the next step, the error scale, where the held Jacobian was factored), so a
+    resumed run, fixed or adaptive, repeats the uninterrupted one step for step.
+    ``run_options`` are those of :func:`jaxvisco._threadrun.drive`: ``checkpoint_steps``,
+    ``checkpoint_dt``, ``history_file``, ``steady_window``, ``integrator``, ``energy_rtol``,
+    ``max_steps``, ``handle_signals``, ``error_scale``, ``output_dt`` (rows of the
+    diagnostics at the multiples of ``output_dt`` in ``run.output``, from BDF2's
+    interpolant). ``polymer_field`` chooses labels
     or the conformation tensor for an elastic polymer (see :class:`Scene`; default: labels
     wherever they apply). ``assembly`` chooses how the Jacobian is built (see
     :func:`Residual`).
@@ -552,7 +555,8 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
                  rtol=rtol, atol=atol, h_break=h_break, steady_speed=steady_speed,
                  snapshot_every=snapshot_every, newton=newton, reuse_factors=reuse_factors,
                  checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume,
-                 progress=progress, scene=scene, material=material, **run_options)
+                 progress=progress, scene=scene, material=material,
+                 reference=scene.initial_state(0.0), **run_options)
 
 
 def _diagnosis(scene: Scene, u, material, hist) -> str:

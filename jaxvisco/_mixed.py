@@ -463,7 +463,7 @@ def _diagnosis(scene: MixedScene, u, hist) -> str:
 def collapse_mixed(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
                    n_eta: int = 11, dt: float = 0.01, t_end: float = 200.0,
                    dt_min: float | None = None, dt_max: float | None = None,
-                   rtol: float | None = None, atol: float = 1e-6, h_break: float = 0.02,
+                   rtol: float | None = None, atol: float | None = None, h_break: float = 0.02,
                    steady_speed: float = 1e-6, max_skew: float = 50.0,
                    snapshot_every: int = 50, newton: dict | None = None,
                    reuse_factors: bool = True, checkpoint=None,
@@ -503,7 +503,8 @@ def collapse_mixed(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int =
                  snapshot_every=snapshot_every, newton=newton, reuse_factors=reuse_factors,
                  checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume,
                  progress=progress, events=singular, scene=scene,
-                 material=material, error_weight=scene.error_weight(), **run_options)
+                 material=material, error_weight=scene.error_weight(),
+                 reference=scene.initial_state(0.0), **run_options)
 
 
 def collapse_mixed_fixed(material: AbstractMaterial, *, eps, n_xi: int, n_eta: int,

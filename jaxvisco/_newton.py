@@ -101,9 +101,21 @@ def _running(s: _State, max_steps):
     return (s.k < max_steps) & ~s.done
 
 
+def _step_small(dx, dy, u, g, alpha, rtol, atol, tol_u):
+    """Newton's step test: ``|alpha delta| <= atol + rtol |(u, g)|`` (RMS norms), or with
+    ``tol_u`` (an array like ``u``, the tolerance of each unknown) the weighted RMS
+    ``|alpha delta / tol| <= 1``, the global unknowns weighted by ``atol + rtol |g|``."""
+    if tol_u is None:
+        return alpha * _rms(dx, dy) <= atol + rtol * _rms(u, g)
+    n = dx.size + dy.size
+    w2 = jnp.sum((dx / tol_u) ** 2) + jnp.sum((dy / (atol + rtol * jnp.abs(g))) ** 2)
+    return alpha * jnp.sqrt(w2 / n) <= 1.0
+
+
 def _iteration(fn, s: _State, fac, args, rtol, atol, ftol, chord, contraction,
-               max_halvings) -> _State:
-    """One Newton (or chord) iteration on the factors ``fac``, with backtracking."""
+               max_halvings, tol_u=None) -> _State:
+    """One Newton (or chord) iteration on the factors ``fac``, with backtracking
+    (``tol_u``: see :func:`_step_small`)."""
     u, g, R, fnorm = s.u, s.g, s.R, s.fnorm
     dx, dy = bd.solve(fac, -R[0], -R[1])
     finite = jnp.all(jnp.isfinite(dx)) & jnp.all(jnp.isfinite(dy))
@@ -130,8 +142,7 @@ def _iteration(fn, s: _State, fac, args, rtol, atol, ftol, chord, contraction,
     _, alpha, un, gn, Rn, fnew = jax.lax.while_loop(ls_cond, ls_body, no_trial)
     reduced = (fnew < (1 - 1e-4 * alpha) * fnorm) | (fnorm == 0)
     # a full step that does not reduce |F| is still taken when it is tiny (round-off)
-    step = alpha * _rms(dx, dy)
-    small = step <= atol + rtol * _rms(u, g)
+    small = _step_small(dx, dy, u, g, alpha, rtol, atol, tol_u)
     ok = finite & jnp.isfinite(fnew)
     accept = ok & (reduced | small)
     u1 = jnp.where(accept, un, u)
@@ -251,13 +262,14 @@ def host_counted(s: _State) -> _State:
 
 
 def host_iterate(fn, s: _State, fac, args, *, rtol, atol, ftol, max_steps, chord,
-                 contraction, max_halvings) -> _State:
+                 contraction, max_halvings, tol_u=None) -> _State:
     """Iterations on the factors ``fac`` until convergence, failure, ``max_steps`` or a
-    requested refactorization (``need``)."""
+    requested refactorization (``need``); ``tol_u`` (an array like ``u``, may be traced)
+    replaces the step test's ``atol + rtol |u|`` by a tolerance per unknown."""
     return jax.lax.while_loop(
         lambda s: _running(s, max_steps) & ~s.need,
         lambda s: _iteration(fn, s, fac, args, rtol, atol, ftol, chord, contraction,
-                             max_halvings), s)
+                             max_halvings, tol_u), s)
 
 
 def host_solve(start, refactor, iterate, factors, *, max_steps: int) -> NewtonSolution:

@@ -80,6 +80,8 @@ def fit_spectrum(
     weighting: str = "relative",
     max_steps: int = 400,
     callback=None,
+    fixed: dict | None = None,
+    init: dict | None = None,
     **fit_options,
 ) -> SpectrumFit:
     """Fit a discrete spectrum of ``n_modes`` upper-convected Maxwell modes to
@@ -95,6 +97,12 @@ def fit_spectrum(
     ``weighting="relative"`` (default) weighs every point by its own magnitude, as moduli
     over decades need; data with ``sigma`` use it instead. ``callback(N, score)`` is called
     after each number of modes (progress).
+
+    With a number of modes, ``fixed`` and ``init`` take mode parameters by name: ``G_k``
+    and ``lam_k`` for ``k = 1 .. n_modes``, numbered as the starting times, which ascend
+    (and which the fit keeps unless two times cross). ``fixed`` holds a parameter at its
+    value (None: at its start), ``init`` starts it there; for instance all ``lam_k`` fixed
+    on a grid leaves a linear fit of the moduli.
     """
     if isinstance(experiments, Experiment):
         experiments = [experiments]
@@ -118,13 +126,33 @@ def fit_spectrum(
             raise ValueError(f"{n_data} data points cannot determine {n_modes} modes "
                              f"({2 * n_modes + free} parameters)")
         counts = [int(n_modes)]
+    fixed, init = dict(fixed or {}), dict(init or {})
+    if (fixed or init) and n_modes == "auto":
+        raise ValueError("fixed and init name the parameters of a given number of modes: "
+                         "not with n_modes='auto'")
+    for what, given in (("fixed", fixed), ("init", init)):
+        bad = [n for n in given if _mode_index(n, counts[-1]) is None]
+        if bad:
+            raise ValueError(f"{what}: {', '.join(map(repr, bad))} name no mode parameter "
+                             f"(G_k or lam_k with k = 1 .. {counts[-1]})")
+    if set(fixed) & set(init):
+        raise ValueError(f"{sorted(set(fixed) & set(init))} both fixed and started")
     fits, scores, rising, best = {}, {}, 0, None
     for N in counts:
         lam = np.geomspace(lo, hi, N) if N > 1 else np.array([np.sqrt(lo * hi)])
+        start = {**init, **{n: v for n, v in fixed.items() if v is not None}}
+        for n, v in start.items():
+            if n.startswith("lam_"):
+                lam[_mode_index(n, N)] = v
         G = _start_moduli(experiments, lam)
+        for n, v in start.items():
+            if n.startswith("G_"):
+                G[_mode_index(n, N)] = v
         model = maxwell_modes(G, lam, eta_s=0.1 * _viscosity_level(G, lam)
                               if eta_s is None else eta_s)
-        names = [f"modes.{k}.{p}" for k in range(N) for p in ("G", "lam")]
+        held = {f"modes.{_mode_index(n, N)}.{n.partition('_')[0]}" for n in fixed}
+        names = [f"modes.{k}.{p}" for k in range(N) for p in ("G", "lam")
+                 if f"modes.{k}.{p}" not in held]
         if eta_s is None:
             names.append("eta_s")
         res = fit(model, experiments, names, weighting=weighting, max_steps=max_steps,
@@ -146,14 +174,23 @@ def fit_spectrum(
     if best is None:  # nothing fully determined: the smallest criterion all the same
         best = min(scores, key=lambda N: scores[N][criterion])
     res = fits[best]
-    G = np.array([float(res.values[f"modes.{k}.G"]) for k in range(best)])
-    lam = np.array([float(res.values[f"modes.{k}.lam"]) for k in range(best)])
-    dG = np.array([float(res.stderr[f"modes.{k}.G"]) for k in range(best)])
-    dlam = np.array([float(res.stderr[f"modes.{k}.lam"]) for k in range(best)])
+    G = np.array([float(res.model.modes[k].G) for k in range(best)])
+    lam = np.array([float(res.model.modes[k].lam) for k in range(best)])
+    # a held parameter has no standard error: 0
+    dG = np.array([float(res.stderr.get(f"modes.{k}.G", 0.0)) for k in range(best)])
+    dlam = np.array([float(res.stderr.get(f"modes.{k}.lam", 0.0)) for k in range(best)])
     order = np.argsort(lam)
     return SpectrumFit(n_modes=best, G=G[order], lam=lam[order], G_stderr=dG[order],
                        lam_stderr=dlam[order], eta_s=np.asarray(res.model.eta_s), result=res,
                        criterion=criterion, scores=scores)
+
+
+def _mode_index(name: str, n_modes: int) -> int | None:
+    """The 0-based mode of ``G_k`` or ``lam_k`` (1-based ``k <= n_modes``), else None."""
+    base, _, k = str(name).partition("_")
+    if base in ("G", "lam") and k.isdigit() and 1 <= int(k) <= n_modes:
+        return int(k) - 1
+    return None
 
 
 def _viscosity_level(G, lam):

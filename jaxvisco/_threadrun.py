@@ -33,6 +33,34 @@ from ._validate import check
 HISTORY = ("t", "h_min", "h_neck", "h_bulge", "volume", "kinetic", "elastic", "surface",
            "viscous_dissipation", "polymer_dissipation", "max_speed", "newton_iterations",
            "factorizations", "dt")
+# the history's columns of the time stepping itself, not of a state (absent from ``output``)
+SOLVER_COLUMNS = ("newton_iterations", "factorizations", "dt")
+
+
+def interpolate(times, states, t):
+    """The state at ``t`` on the polynomial through the (up to three) accepted ``states`` at
+    ``times``: BDF2's interpolant (quadratic; linear after the first step)."""
+    times = np.asarray(times, float)
+    out = 0.0
+    for i in range(len(times)):
+        c = np.prod([(t - times[m]) / (times[i] - times[m]) for m in range(len(times))
+                     if m != i])
+        out = out + c * np.asarray(states[i])
+    return out
+
+
+def _old_stepper(ck, rtol) -> "_bdf.Stepper | None":
+    """The step controller's state from a checkpoint written before it was saved whole (the
+    last two states and steps only): no held factors, so the resumed run refactors first."""
+    dt_prev = float(ck["dt_prev"])
+    if not dt_prev > 0:
+        return None
+    t = float(ck["t"])
+    dt_next = float(ck["dt_next"]) if rtol is not None and "dt_next" in ck else dt_prev
+    return _bdf.Stepper(times=np.array([t - dt_prev, t]),
+                        states=np.stack([ck["u_prev"], ck["u"]]), g=np.zeros((0,)),
+                        dt_prev=dt_prev, dt_next=dt_next, first=False, reference=None,
+                        deviation=None, fac_coef=np.nan, fac_at=None)
 
 
 class SceneResidual(eqx.Module, strict=True):
@@ -72,10 +100,11 @@ def _evaluate(residual, u_dot, u, g, t, args):
 
 
 class Collapse(eqx.Module, strict=True):
-    """A run: ``history`` (dict of arrays, keys ``columns``), ``snapshots`` (times and states
-    ``u``), ``status`` (a :class:`RunStatus`: ``STEADY``, ``BREAKUP``, ``COMPLETED``,
-    ``SINGULAR_MAP`` or ``FAILED``), ``message``, ``wall_time``, the ``scene`` and the final
-    state ``u`` (named fields: :meth:`state`)."""
+    """A run: ``history`` (dict of arrays, keys ``columns``, a row per accepted step),
+    ``output`` (the same diagnostics at the multiples of ``output_dt``, when asked for),
+    ``snapshots`` (times and states ``u``), ``status`` (a :class:`RunStatus`: ``STEADY``,
+    ``BREAKUP``, ``COMPLETED``, ``SINGULAR_MAP`` or ``FAILED``), ``message``,
+    ``wall_time``, the ``scene`` and the final state ``u`` (named fields: :meth:`state`)."""
 
     history: dict
     snapshot_times: np.ndarray
@@ -88,6 +117,7 @@ class Collapse(eqx.Module, strict=True):
     rejected: int
     columns: tuple = ()
     record: dict | None = None
+    output: dict | None = None
 
     def state(self, k: int | None = None):
         """The final state, or snapshot ``k``, with named fields (the scene's ``state``)."""
@@ -208,6 +238,12 @@ class _History:
         self.file.close()
 
 
+# The default absolute tolerance of each error scale: with "state" the floor of
+# ``rtol |u|`` for unknowns near zero (velocities at rest); with "deviation" only a guard
+# against a zero scale (a run started at its base state), since ``rtol D`` already has the
+# perturbation's size: 1e-6 there would be a tenth of the velocities of an eps = 1e-4 scene.
+ATOL = {"state": 1e-6, "deviation": 1e-12}
+
 # The default largest step with ``rtol``: the slowest relaxation of the thread scenes (the
 # viscoelastic creep onto the Fig. 3 plateau decays over about 40 time units, Oh/G = 66) is
 # still followed by several steps, so ``steady`` (5 steps below the speed) ends within about
@@ -217,14 +253,16 @@ DT_MAX = 10.0
 
 
 def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=HISTORY,
-          dt: float, t_end: float, dt_min=None, dt_max=None, rtol=None, atol=1e-6,
+          dt: float, t_end: float, dt_min=None, dt_max=None, rtol=None, atol=None,
           h_break: float = 0.02, steady_speed: float = 1e-6, steady_window: float = 1.0,
           energy_rtol: float | None = 1e-3, snapshot_every: int = 50, newton=None,
           reuse_factors: bool = True, checkpoint=None, checkpoint_every: float = 30.0,
           checkpoint_steps: int | None = None, checkpoint_dt: float | None = None,
           resume=None, history_file=None, max_steps: int = 100_000,
           handle_signals: bool = False, progress=None, events=(), scene=None,
-          material=None, integrator: dict | None = None, error_weight=None) -> Collapse:
+          material=None, integrator: dict | None = None, error_weight=None,
+          error_scale: str = "deviation", output_dt: float | None = None,
+          reference=None) -> Collapse:
     """Integrate ``residual`` from ``u_init`` with :func:`jaxvisco._bdf.integrate` and keep
     everything a user needs of the run (see :func:`jaxvisco.collapse` for the options).
 
@@ -238,7 +276,15 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
     options of :func:`jaxvisco._bdf.integrate` (``hold``, ``newton_safety``,
     ``reuse_change``, ``grow``, ``shrink``: the step control's knobs, for studies of what
     each buys). ``error_weight`` (the shape of a state) weights the unknowns in the
-    time-step error estimate (a method's algebraic unknowns get 0). With ``handle_signals`` (the
+    time-step error estimate (a method's algebraic unknowns get 0); ``error_scale`` (see
+    :func:`jaxvisco._bdf.integrate`) measures it against the deviation from the initial
+    state by default, so that a small perturbation is followed to ``rtol`` of its own size.
+    The checkpoint holds the step controller's whole state (:class:`jaxvisco._bdf.Stepper`):
+    a resumed run, fixed or adaptive, repeats the uninterrupted one step for step. With
+    ``output_dt`` the run also records ``output``: the history's diagnostics at
+    ``t = output_dt, 2 output_dt, ...``, of the state interpolated by the quadratic through
+    the last three accepted states (BDF2's own interpolant, O(dt^3) like its local error),
+    not by forcing steps onto those times. With ``handle_signals`` (the
     CLI) SIGINT and SIGTERM end the run after the current step with status ``interrupted``
     (a second SIGINT aborts at once); without it a ``KeyboardInterrupt`` still saves the
     checkpoint before it propagates.
@@ -261,6 +307,11 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
     check("steady_window", steady_window, lower=0.0)
     check("steady_speed", steady_speed, lower=0.0, lower_open=True)
     check("max_steps", max_steps, lower=1)
+    if error_scale not in _bdf.ERROR_SCALES:
+        raise ValueError(f"error_scale must be one of {_bdf.ERROR_SCALES}, got {error_scale!r}")
+    atol = ATOL[error_scale] if atol is None else atol
+    if output_dt is not None:
+        check("output_dt", output_dt, lower=0.0, lower_open=True)
     for name, v in (("checkpoint_steps", checkpoint_steps), ("checkpoint_dt", checkpoint_dt),
                     ("energy_rtol", energy_rtol)):
         if v is not None:
@@ -272,8 +323,9 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
                         sort_keys=True), reuse_factors=reuse_factors,
                         **({"integrator": json.dumps(integrator, sort_keys=True)}
                            if integrator else {}),
-                        snapshot_every=int(snapshot_every))
+                        snapshot_every=int(snapshot_every), error_scale=error_scale)
     hist = {k: [] for k in columns}
+    output_columns = [k for k in columns if k not in SOLVER_COLUMNS]
     previous, t0, dt_first = None, 0.0, dt
     nx = np.shape(u_init)[0]
     if resume is not None:
@@ -291,26 +343,28 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
         t0 = float(ck["t"])
         if not t_end > t0:
             raise ValueError(f"the checkpoint is at t = {t0:.6g}: t_end = {t_end} is not later")
-        previous = (ck["u_prev"], float(ck["dt_prev"])) if float(ck["dt_prev"]) > 0 else None
-        if rtol is not None and "dt_next" in ck:
-            dt_first = float(ck["dt_next"])  # an adaptive run goes on with the step it had
+        previous = _bdf.Stepper.from_arrays(ck)
+        if previous is None:  # a checkpoint of before the stepper state was saved
+            previous = _old_stepper(ck, rtol)
         for k in columns:
             # checkpoints from before a history column existed: NaN for that column
             hist[k] = list(ck["history_" + k]) if "history_" + k in ck else \
                 [float("nan")] * len(ck["history_t"])
         snaps_t, snaps = list(ck["snapshot_times"]), list(ck["snapshots"])
+        output = {k: list(ck["output_" + k]) if "output_" + k in ck else []
+                  for k in output_columns}
     else:
         snaps_t, snaps = [t0], [np.asarray(u_init)]
+        output = {k: [] for k in output_columns}
     if rtol is not None and dt_max is None:
         dt_max = DT_MAX
     bound = dt if rtol is None else dt_max
     if bound is not None and (t_end - t0) / bound > max_steps * (1 + 1e-12):
         raise ValueError(f"t_end = {t_end:g} needs {math.ceil((t_end - t0) / bound)} steps of "
                          f"{bound:g} from t = {t0:g}, more than max_steps = {max_steps}")
-    state = {"t": t0, "u": np.asarray(u_init), "u_prev": None if previous is None else
-             np.asarray(previous[0]), "dt_prev": 0.0 if previous is None else previous[1],
-             "steps": 0, "saved": time.perf_counter(), "saved_t": t0, "saved_step": 0,
-             "stop": None, "below_since": None, "dt_next": dt_first}
+    state = {"t": t0, "u": np.asarray(u_init), "steps": 0, "saved": time.perf_counter(),
+             "saved_t": t0, "saved_step": 0, "stop": None, "below_since": None,
+             "stepper": previous}
 
     def row_of(t, u, it, nf, dtv):
         dg = {k: float(v) for k, v in diagnostics(u, args).items()}
@@ -321,12 +375,17 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
         if checkpoint is None:
             return
         extra = {"history_" + k: np.asarray(v, float) for k, v in hist.items()}
-        up = state["u_prev"] if state["u_prev"] is not None else state["u"]
+        extra.update({"output_" + k: np.asarray(v, float) for k, v in output.items()})
+        st = state["stepper"]
+        if st is not None:
+            extra.update(st.arrays())
+        up = st.states[-2] if st is not None and len(st.states) >= 2 else state["u"]
+        dt_prev = st.dt_prev if st is not None and not st.first else 0.0
 
         def write(tmp):
             with open(tmp, "wb") as fh:
-                np.savez(fh, t=state["t"], u=state["u"], u_prev=up, dt_prev=state["dt_prev"],
-                         dt_next=state["dt_next"],
+                np.savez(fh, t=state["t"], u=state["u"], u_prev=up, dt_prev=dt_prev,
+                         dt_next=dt if st is None else st.dt_next,
                          snapshot_times=np.asarray(snaps_t), snapshots=np.stack(snaps),
                          record=np.asarray(json.dumps(record)), **extra)
 
@@ -334,18 +393,30 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
         state["saved"], state["saved_t"] = time.perf_counter(), state["t"]
         state["saved_step"] = state["steps"]
 
+    def record_output(t_from, t_to, stepper):
+        """The output rows at the multiples of ``output_dt`` in ``(t_from, t_to]``."""
+        k = math.floor(t_from / output_dt * (1 + 1e-12)) + 1
+        while k * output_dt <= t_to * (1 + 1e-12):
+            tk = k * output_dt
+            dg = diagnostics(jnp.asarray(interpolate(stepper.times, stepper.states, tk)), args)
+            for c in output_columns:
+                output[c].append(tk if c == "t" else float(dg[c]))
+            k += 1
+
     energy = lambda r: r["kinetic"] + r["elastic"] + r["surface"]  # noqa: E731
     if resume is None:
         row, _ = row_of(t0, u_init, 0, 0, 0.0)
         for k in columns:
             hist[k].append(row[k])
+        if output_dt is not None:
+            for k in output_columns:
+                output[k].append(row[k])
     e_ref = abs(energy({k: hist[k][0] for k in ("kinetic", "elastic", "surface")}))
     writer = None if history_file is None else _History(history_file, columns, hist)
     save()
 
-    def on_step(t, u, g, it, nf, dt_next):
+    def on_step(t, u, g, it, nf, dt_next, stepper):
         t = float(t)
-        state["dt_next"] = float(dt_next)
         row, dg = row_of(t, u, it, nf, t - state["t"])
         if energy_rtol is not None:
             rise = energy(row) - energy({k: hist[k][-1] for k in row})
@@ -360,14 +431,15 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
             hist[k].append(row[k])
         if writer is not None:
             writer.append(row)
-        state["u_prev"], state["u"] = state["u"], np.asarray(u)
-        state["dt_prev"], state["t"] = row["dt"], t
+        if output_dt is not None:
+            record_output(state["t"], t, stepper)
+        state["u"], state["t"], state["stepper"] = np.asarray(u), t, stepper
         state["steps"] += 1
         if state["steps"] % snapshot_every == 0:
             snaps_t.append(t)
             snaps.append(np.asarray(u))
         if progress is not None:
-            progress(t, dg["h_min"], state["dt_prev"], it, dg["max_speed"])
+            progress(t, dg["h_min"], row["dt"], it, dg["max_speed"])
         if checkpoint is not None and (
                 time.perf_counter() - state["saved"] > checkpoint_every
                 or (checkpoint_steps and state["steps"] - state["saved_step"] >= checkpoint_steps)
@@ -415,6 +487,8 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
         for sig in (signal.SIGINT, signal.SIGTERM):
             old[sig] = signal.signal(sig, handler)
 
+    floor = 0.0 if reference is None else float(np.max(np.abs(np.asarray(u_init) -
+                                                              np.asarray(reference))))
     t_start = time.perf_counter()
     # chord Newton inside a step, starting from the last step's factors; no implicit-function
     # step (a run of the driver is not differentiated)
@@ -426,7 +500,8 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
                              newton=newton, on_step=on_step, reuse_factors=reuse_factors,
                              previous=previous, max_steps=max_steps,
                              error_weight=None if error_weight is None else
-                             jnp.asarray(error_weight), **(integrator or {}))
+                             jnp.asarray(error_weight), error_scale=error_scale,
+                             deviation_floor=floor, **(integrator or {}))
     except KeyboardInterrupt:
         save()
         raise
@@ -452,7 +527,9 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
                     snapshot_times=np.asarray(snaps_t), snapshots=np.stack(snaps),
                     status=status, message=message, wall_time=time.perf_counter() - t_start,
                     scene=scene, u=state["u"], rejected=run.rejected,
-                    columns=tuple(columns), record=record)
+                    columns=tuple(columns), record=record,
+                    output=None if output_dt is None else
+                    {k: np.asarray(v, float) for k, v in output.items()})
 
 
 def pinch_text(hist) -> tuple[str, float]:

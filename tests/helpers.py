@@ -1,4 +1,8 @@
 import contextlib
+import os
+import signal
+import threading
+import time
 
 import jax
 import numpy as np
@@ -70,3 +74,28 @@ def linear_growth_rate(k: float, Oh: float, G: float = 0.0) -> float:
     d = np.array([det(w) for w in ws])
     i = int(np.flatnonzero(np.diff(np.sign(d)))[0])
     return brentq(det, ws[i], ws[i + 1])
+
+
+def history_rows(path) -> int:
+    """Data rows of a history.csv written so far (0 before it exists)."""
+    try:
+        return max(0, len(path.read_text().splitlines()) - 1)
+    except OSError:
+        return 0
+
+
+@contextlib.contextmanager
+def sigint_after_rows(path, rows: int):
+    """A real SIGINT to this process, from a watcher thread, once ``path`` (a history.csv)
+    holds ``rows`` rows: the CLI's handler runs in the main thread, as for a user's
+    Ctrl-C."""
+
+    def watch():
+        while history_rows(path) < rows:
+            time.sleep(0.002)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
+    yield
+    watcher.join(timeout=60)

@@ -11,12 +11,12 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import jax
 import numpy as np
 import pytest
+from helpers import history_rows, sigint_after_rows
 
 import jaxvisco as jv
 from jaxvisco import _threadrun
@@ -197,7 +197,8 @@ def test_api_resume_checks_the_record(tmp_path):
 def test_adaptive_resume_goes_on_with_the_step_it_had(tmp_path):
     """With ``rtol`` the checkpoint keeps the controller's next step: the resumed run takes
     it (rather than restarting at ``dt``), and it ends within the error tolerance of an
-    uninterrupted run (its predictor and error estimate restart, so its steps differ)."""
+    uninterrupted run (which did not clip a step to t = 3, so its steps differ; an
+    interrupted run resumes exactly: tests/test_defaults.py)."""
     ck = tmp_path / "ck.npz"
     mat = jv.OldroydB(0.1, float("inf"), 0.79)
     kw = dict(eps=0.05, n_xi=21, n_eta=7, dt=0.05, rtol=1e-4)
@@ -220,11 +221,7 @@ RUN = [*SMALL, "--rtol", "off", "--dt", "0.02", "--t-end", "4", "--checkpoint-st
        "--checkpoint-every", "1000"]
 
 
-def _rows(path):
-    try:
-        return max(0, len(path.read_text().splitlines()) - 1)
-    except OSError:
-        return 0
+_rows = history_rows
 
 
 @pytest.fixture(scope="module")
@@ -253,16 +250,8 @@ def test_sigint_saves_everything_and_resumes_exactly(tmp_path, uninterrupted, ca
     """A real SIGINT, sent to this process from a watcher thread once the history has 60
     rows (the CLI's handler runs in the main thread, as for a user's Ctrl-C)."""
     out = tmp_path / "run"
-
-    def watch():
-        while _rows(out / "history.csv") < 60:
-            time.sleep(0.002)
-        os.kill(os.getpid(), signal.SIGINT)
-
-    watcher = threading.Thread(target=watch, daemon=True)
-    watcher.start()
-    rc, _, err = run_cli(["collapse", *RUN, "--out", str(out)], capsys)
-    watcher.join(timeout=60)
+    with sigint_after_rows(out / "history.csv", 60):
+        rc, _, err = run_cli(["collapse", *RUN, "--out", str(out)], capsys)
     assert rc == 130, err
     assert "Traceback" not in err and "--resume" in err
     summary = json.loads((out / "summary.json").read_text())
