@@ -262,7 +262,7 @@ FLAG = {"G": "--G", "lam": "--lam", "a": "--a", "L": "--L", "alpha": "--alpha", 
         "checkpoint_dt": "--checkpoint-dt", "polymer_field": "--polymer-field",
         "method": "--method", "model": "--model", "max_steps": "--max-steps",
         "energy_rtol": "--energy-rtol", "max_memory": "--max-memory",
-        "output_dt": "--output-dt"}
+        "output_dt": "--output-dt", "modes": "--modes"}
 # Method II keeps fixed steps by default (those of before: dt 0.1 to t = 60). Its adaptive
 # steps (the error estimate on positions only, MixedScene.error_weight) are measured on the
 # Fig. 3 scene alone (94 steps to t = 60, h_min 2e-6 from fixed steps): opt-in for now.
@@ -294,6 +294,8 @@ def _thread_material(args):
                        f"--model {args.model}"
                        + (" (an elastic solid: lam = inf)" if "--lam" in extra
                           and args.model in ENERGIES else ""))
+    if args.modes is not None:
+        return _spectrum_material(args, given)
     lam = math.inf if args.lam == "inf" else float(args.lam)
     if args.model in FINITE_LAM and math.isinf(lam):
         raise CLIError(f"--model {args.model} needs a finite --lam (its relaxation law has no "
@@ -329,6 +331,36 @@ def _thread_material(args):
     if args.model == "fene-cr":
         return jaxvisco.FENECR(args.G, lam, args.L, args.Oh)
     return jaxvisco.Giesekus(args.G, lam, args.alpha, args.Oh)
+
+
+def _spectrum_material(args, given):
+    """``--modes G1:lam1,G2:lam2,...``: a spectrum of upper-convected (Oldroyd-B) modes with
+    the solvent ``--Oh``."""
+    import jaxvisco
+
+    if args.model != "oldroyd-b":
+        raise CLIError(f"--modes is a spectrum of upper-convected modes: use it with --model "
+                       f"oldroyd-b, not {args.model}")
+    clash = [FLAG[k] for k in ("G", "lam") if k in given]
+    if clash:
+        raise CLIError(f"--modes gives each mode's G and lam: not with {', '.join(clash)}")
+    if getattr(args, "method", "eulerian") == "mixed":
+        raise CLIError("--modes needs --method eulerian (method II carries one map, no "
+                       "conformation tensor per mode)")
+    modes = []
+    for k, item in enumerate(args.modes.split(","), start=1):
+        G, sep, lam = item.partition(":")
+        try:
+            G = float(G)
+            lam = math.inf if lam.strip().lower() in ("inf", "infinity") else float(lam)
+        except ValueError:
+            raise CLIError(f"--modes: mode {k} is {item!r}; expected G:lam (e.g. "
+                           f"0.01:10,0.002:1)") from None
+        if not sep or not (math.isfinite(G) and G > 0 and lam > 0):
+            raise CLIError(f"--modes: mode {k} is {item!r}; expected G:lam with G > 0 and "
+                           f"lam > 0 (or inf)")
+        modes.append(jaxvisco.OldroydB(G, lam))
+    return jaxvisco.MultiMode(modes, eta_s=args.Oh)
 
 
 def _memory_estimate(block: int, n_xi: int) -> float:
@@ -457,8 +489,9 @@ def _collapse(args) -> int:
         _write_json(out / "arguments.json", {k: v for k, v in vars(args).items()
                                              if k not in ("func", "resume", "out", "overwrite",
                                                           "_given", "command")})
-        print(f"jaxvisco collapse ({method}): {args.model}, Oh = {args.Oh}, G = {args.G}, "
-              f"lam = {args.lam}, eps = {args.eps}, grid {args.neta} x {args.nxi}, "
+        what = (f"modes {args.modes}" if args.modes else f"G = {args.G}, lam = {args.lam}")
+        print(f"jaxvisco collapse ({method}): {args.model}, Oh = {args.Oh}, {what}, "
+              f"eps = {args.eps}, grid {args.neta} x {args.nxi}, "
               f"dt = {args.dt}, t_end = {args.t_end}{' (resumed)' if resume else ''}; "
               f"compiling ...", flush=True)
         width, last = 30, [-1.0]
@@ -498,7 +531,8 @@ def _collapse(args) -> int:
             written.append("output.csv")
         paths = collapse_figures(run, material, out)
         summary = {"method": method, "model": args.model,
-                   **{k: getattr(args, k) for k in MODEL_FLAGS[args.model]},
+                   **({"modes": args.modes} if args.modes else
+                      {k: getattr(args, k) for k in MODEL_FLAGS[args.model]}),
                    "Oh": args.Oh, "eps": args.eps, "n_xi": args.nxi, "n_eta": args.neta,
                    "dt": args.dt, "rtol": args.rtol, "t_end": args.t_end,
                    "status": run.status, "reason": run.message,
@@ -614,6 +648,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "Lagrangian map (lam = inf or newtonian; works at --Oh 0)")
     c.add_argument("--model", default="oldroyd-b", choices=THREAD_MODELS)
     c.add_argument("--G", type=positive, default=0.0119, help="modulus mu R0/gamma")
+    c.add_argument("--modes", metavar="G:LAM,...",
+                   help="a spectrum of upper-convected modes, each G:lam (lam may be inf), "
+                        "with --model oldroyd-b in place of --G and --lam")
     c.add_argument("--Oh", type=_real(lower=0.0), default=0.79,
                    help="solvent Ohnesorge number")
     c.add_argument("--lam", type=_lam, default="inf",

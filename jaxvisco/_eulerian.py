@@ -53,7 +53,7 @@ from ._axisym import (
 )
 from ._config import ensure_x64
 from ._kinematics import slip_velocity_gradient
-from ._material import AbstractMaterial, Newtonian
+from ._material import AbstractMaterial, MultiMode, Newtonian
 from ._threadrun import HISTORY, Collapse, SceneResidual, drive, pinch_text
 from ._validate import _concrete, check
 
@@ -84,11 +84,16 @@ class Scene(eqx.Module, strict=True):
     solvent: bool = eqx.field(static=True)
     labels: bool = eqx.field(static=True)
     upper: bool = eqx.field(static=True)
+    n_modes: int = eqx.field(static=True)
 
-    def __init__(self, material: AbstractMaterial, *, n_xi: int = 301, n_eta: int = 11,
-                 eps: float = 0.05, polymer_field: str = "auto"):
+    def __init__(self, material: AbstractMaterial | MultiMode, *, n_xi: int = 301,
+                 n_eta: int = 11, eps: float = 0.05, polymer_field: str = "auto"):
+        if isinstance(material, MultiMode):
+            self._multi_mode(material, n_xi, n_eta, eps, polymer_field)
+            return
         if not isinstance(material, AbstractMaterial):
-            raise TypeError(f"material must be an AbstractMaterial, got {type(material)}")
+            raise TypeError(f"material must be an AbstractMaterial or a MultiMode, got "
+                            f"{type(material)}")
         if polymer_field not in ("auto", "labels", "conformation"):
             raise ValueError("polymer_field must be 'auto', 'labels' or 'conformation', got "
                              f"{polymer_field!r}")
@@ -108,6 +113,22 @@ class Scene(eqx.Module, strict=True):
                              "the deformation")
         self.labels = can if polymer_field == "auto" else polymer_field == "labels"
         self.upper = a is None or a > 0
+        self.n_modes = 1
+
+    def _multi_mode(self, material, n_xi, n_eta, eps, polymer_field):
+        """A spectrum of modes: one conformation tensor per mode (labels do not apply: each
+        mode relaxes on its own), the polymer stresses added."""
+        if polymer_field == "labels":
+            raise ValueError("polymer_field='labels' needs a single-mode elastic polymer; a "
+                             "MultiMode carries one conformation tensor per mode")
+        thread = Thread(n_xi, n_eta, eps=eps)
+        self.grid, self.eps = thread.grid, thread.eps
+        lams = [_concrete(m.lam) for m in material.modes]
+        oh = _concrete(material.eta_s)
+        self.polymer, self.labels, self.upper = True, False, True
+        self.relax = not all(lam is not None and math.isinf(lam) for lam in lams)
+        self.solvent = oh is None or oh > 0.0
+        self.n_modes = material.n_modes
 
     def state(self, u) -> "ThreadState":
         """The named fields of a state ``u`` (see :class:`ThreadState`)."""
@@ -120,8 +141,8 @@ class Scene(eqx.Module, strict=True):
 
     @property
     def n_polymer(self) -> int:
-        """Polymer fields per node: 2 labels (R, Z), 4 components of A, or none."""
-        return 2 if self.labels else 4 if self.polymer else 0
+        """Polymer fields per node: 2 labels (R, Z), 4 components of A per mode, or none."""
+        return 2 if self.labels else 4 * self.n_modes if self.polymer else 0
 
     @property
     def block(self) -> int:
@@ -152,7 +173,8 @@ class Scene(eqx.Module, strict=True):
         return _initial_state(self.structure(), jnp.asarray(eps, jnp.float64))
 
     def conformation(self, u):
-        """``A`` (rr, rz, zz, tt) at every node, shape (n_xi, n_eta, 4); None if Newtonian."""
+        """``A`` (rr, rz, zz, tt) at every node, shape (n_xi, n_eta, 4), or
+        (n_xi, n_eta, n_modes, 4) for a ``MultiMode``; None if Newtonian."""
         return _conformation(self.structure(), jnp.asarray(u))
 
 
@@ -171,7 +193,8 @@ def _initial_state(scene: Scene, eps):
         XI, ETA = (jnp.asarray(a) for a in grid.mesh())
         P = jnp.stack([h[:, None] * ETA, XI], -1)
     elif scene.polymer:
-        P = jnp.broadcast_to(jnp.asarray([1.0, 0.0, 1.0, 1.0]), (nx, ne, 4))
+        P = jnp.broadcast_to(jnp.asarray([1.0, 0.0, 1.0, 1.0] * scene.n_modes),
+                             (nx, ne, 4 * scene.n_modes))
     return scene.join(z, z, p, h, P)
 
 
@@ -179,7 +202,8 @@ def _initial_state(scene: Scene, eps):
 def _conformation(scene: Scene, u):
     ur, uz, p, h, P = scene.split(u)
     if not scene.labels:
-        return P
+        return P if P is None or scene.n_modes == 1 else P.reshape(*P.shape[:2],
+                                                                   scene.n_modes, 4)
     grid = scene.grid
     hx = gr.d_xi(h, grid, parity="even")
     R, Z = P[..., 0], P[..., 1]
@@ -218,7 +242,11 @@ def make_local(scene: Scene):
     S = ne - 1
     interior = tuple(range(1, ne - 1))
     polymer, solvent, labels = scene.polymer, scene.solvent, scene.labels
+    n_modes = scene.n_modes
     block = lambda start: tuple(range(start, start + ne))
+    # the components of mode m's A (one mode: "A0" .. "A3", as before multi-mode scenes)
+    a_name = lambda m, c: f"A{c}" if n_modes == 1 else f"A{m}.{c}"  # noqa: E731
+    NA = 4 * n_modes
 
     def derivatives(name, cols, par):
         """A field and its first and second xi/eta derivatives (as
@@ -243,11 +271,13 @@ def make_local(scene: Scene):
             feats += derivatives(f, block(P0 + c * ne), par)
             feats.append(lc.Feature(f + "_t", block(P0 + c * ne), rate=True))
     elif polymer:
-        for c in range(4):
-            cols = block(P0 + c * ne)
-            feats += [lc.Feature(f"A{c}", cols), lc.Feature(f"A{c}_x", cols, xi=1,
-                                                           parity=_PAR_A[c]),
-                      lc.Feature(f"A{c}_e", cols, eta=D1), lc.Feature(f"A{c}_t", cols, rate=True)]
+        for m in range(n_modes):
+            for c in range(4):
+                cols, n = block(P0 + (4 * m + c) * ne), a_name(m, c)
+                feats += [lc.Feature(n, cols), lc.Feature(n + "_x", cols, xi=1,
+                                                          parity=_PAR_A[c]),
+                          lc.Feature(n + "_e", cols, eta=D1),
+                          lc.Feature(n + "_t", cols, rate=True)]
     row_nodes = np.concatenate([np.arange(ne), np.arange(ne), np.arange(1, ne - 1), [S]]
                                + [np.arange(ne)] * scene.n_polymer)
 
@@ -264,8 +294,10 @@ def make_local(scene: Scene):
         if labels:
             T = T + material.stress(_label_conformation(*q[8:13], h, hx, etak,
                                                         upper=scene.upper))
-        elif polymer:
+        elif polymer and n_modes == 1:
             T = T + material.stress(tensor(q[8:12]))
+        elif polymer:  # MultiMode.stress sums the modes of A (n_modes, 3, 3)
+            T = T + material.stress(tensor(jnp.reshape(q[8:8 + NA], (n_modes, 4))))
         return components(T)
 
     def local(d, t, material):
@@ -297,13 +329,13 @@ def make_local(scene: Scene):
             cols_x += [bc(d[k]) for k in ("R_x", "R_xx", "R_xe", "Z_xx", "Z_xe")]
             cols_e += [bc(d[k]) for k in ("R_e", "R_xe", "R_ee", "Z_xe", "Z_ee")]
         elif polymer:
-            A = jnp.stack([d[f"A{c}"] for c in range(4)], -1)
-            A_x = jnp.stack([d[f"A{c}_x"] for c in range(4)], -1)
-            A_e = jnp.stack([d[f"A{c}_e"] for c in range(4)], -1)
-            At = jnp.stack([d[f"A{c}_t"] for c in range(4)], -1)
-            cols += [A[:, I, c] for c in range(4)]
-            cols_x += [A_x[:, I, c] for c in range(4)]
-            cols_e += [A_e[:, I, c] for c in range(4)]
+            # every mode's components along the last axis, mode by mode
+            comp = lambda sfx: jnp.stack([d[a_name(m, c) + sfx] for m in range(n_modes)  # noqa: E731
+                                          for c in range(4)], -1)
+            A, A_x, A_e, At = comp(""), comp("_x"), comp("_e"), comp("_t")
+            cols += [A[:, I, c] for c in range(NA)]
+            cols_x += [A_x[:, I, c] for c in range(NA)]
+            cols_e += [A_e[:, I, c] for c in range(NA)]
         q, q_x, q_e = (jnp.stack(c, -1).reshape(-1, len(c)) for c in (cols, cols_x, cols_e))
         k = bc(eta[None, :]).reshape(-1, 1)
         st = lambda q, k: stress(q, k, material)
@@ -327,7 +359,7 @@ def make_local(scene: Scene):
         if labels:
             poly_s = [d[k][:, S] for k in ("R", "R_x", "R_e", "Z_x", "Z_e")]
         else:
-            poly_s = [A[:, S, c] for c in range(4)] if polymer else []
+            poly_s = [A[:, S, c] for c in range(NA)] if polymer else []
         qs = jnp.stack([d["ur"][:, S], d["ur_x"][:, S], d["ur_e"][:, S], d["uz_x"][:, S],
                         d["uz_e"][:, S], d["p_s"][:, 0], h, hx] + poly_s, -1)
         Ts = jax.vmap(st)(qs, jnp.ones((nx, 1)))
@@ -351,12 +383,15 @@ def make_local(scene: Scene):
                 d["ur"], d["ur_x"], d["ur_e"], d["uz_x"], d["uz_e"],
                 jnp.broadcast_to(hb, (nx, ne)), jnp.broadcast_to(hxb, (nx, ne)),
                 jnp.broadcast_to(eta[None, :], (nx, ne)))
-            La = jax.vmap(jax.vmap(lambda L: slip_velocity_gradient(L, material.a)))(L)
-            At3 = tensor(A)
-            rate = La @ At3 + At3 @ jnp.swapaxes(La, -1, -2)
-            if scene.relax:
-                rate = rate + material.relaxation_rate(At3)
-            R_A = material_rate(At, A_x, A_e) - components(rate)
+            rates = []
+            for m, mode in enumerate(material.modes if n_modes > 1 else (material,)):
+                La = jax.vmap(jax.vmap(lambda L, a=mode.a: slip_velocity_gradient(L, a)))(L)
+                At3 = tensor(A[..., 4 * m:4 * m + 4])
+                rate = La @ At3 + At3 @ jnp.swapaxes(La, -1, -2)
+                if scene.relax:
+                    rate = rate + mode.relaxation_rate(At3)
+                rates.append(components(rate))
+            R_A = material_rate(At, A_x, A_e) - jnp.concatenate(rates, -1)
             parts.append(R_A.transpose(0, 2, 1).reshape(nx, -1))
         return jnp.concatenate(parts, axis=1)
 
@@ -453,7 +488,8 @@ class ThreadState(eqx.Module, strict=True):
     ``h`` (n_xi,) the surface height at ``z = xi``; ``u_r``, ``u_z`` (n_xi, n_eta) the
     velocity; ``p`` (n_xi, n_eta - 2) the pressure on the interior eta nodes; ``A``
     (n_xi, n_eta, 4) the conformation tensor (rr, rz, zz, tt), built from the labels where the
-    scene carries those, None for a Newtonian scene; ``labels`` (n_xi, n_eta, 2) the
+    scene carries those, (n_xi, n_eta, n_modes, 4) for a ``MultiMode``, None for a
+    Newtonian scene; ``labels`` (n_xi, n_eta, 2) the
     reference position ``(R, Z)`` or None; ``r``, ``z`` (n_xi, n_eta) the mesh."""
 
     h: np.ndarray
@@ -495,7 +531,7 @@ def _diagnostics(scene: Scene, u, material) -> dict:
     return diagnostics(scene, u, material)
 
 
-def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
+def collapse(material: AbstractMaterial | MultiMode, *, eps: float = 0.05, n_xi: int = 301,
              n_eta: int = 11, dt: float = 0.05, t_end: float = 200.0,
              dt_min: float | None = None, dt_max: float | None = None,
              rtol: float | None = None, atol: float | None = None, h_break: float = 0.02,
@@ -503,7 +539,8 @@ def collapse(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
              reuse_factors: bool = True, checkpoint=None, checkpoint_every: float = 30.0,
              resume=None, progress=None, polymer_field: str = "auto",
              assembly: str = "chain", **run_options) -> Collapse:
-    """Run the thread scene from rest (eq. h0) with ``material`` (``eta_s`` is Oh).
+    """Run the thread scene from rest (eq. h0) with ``material`` (``eta_s`` is Oh; a
+    :class:`jaxvisco.MultiMode` carries one conformation tensor per mode, whose stresses add).
 
     BDF2 with step ``dt`` (halved on Newton failure down to ``dt_min``, grown back after).
     With ``rtol`` the step follows the local error estimate instead (Milne device, RMS of the

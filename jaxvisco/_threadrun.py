@@ -145,6 +145,8 @@ def describe_object(obj):
                 out["n_xi"], out["n_eta"] = int(v.n_xi), int(v.n_eta)
             elif isinstance(v, (eqx.Module, bool, int, float, str)) or np.ndim(v) == 0:
                 out[f.name] = describe_object(v)
+            elif isinstance(v, tuple) and all(isinstance(x, eqx.Module) for x in v):
+                out[f.name] = [describe_object(x) for x in v]  # the modes of a MultiMode
         return out
     if isinstance(obj, (bool, int, str)) or obj is None:
         return obj

@@ -31,8 +31,9 @@ def _rate(run, lo=12.0, hi=24.0):
 def test_default_steps_give_the_newtonian_growth_rate():
     """Newtonian thread, k = 1/2, Oh = 0.79: omega = 0.129127 (Rayleigh-Chandrasekhar
     determinant, tests/helpers.py). The old default (error relative to |u| ~ 1, atol 1e-6
-    on velocities of 1e-5) gave 2.2% low on 41 x 9 (0.96% on 61 x 9); the deviation scale
-    gives 1.2e-4 (measured). Bound 1e-3: the issue's target; fixed dt = 0.1 gives 1.2e-4
+    on velocities of 1e-5) gave 2.2% low on 41 x 9 (2.2% on 61 x 9 fitted on these output
+    rows, 0.96% on the history rows as the issue reports); the deviation scale gives 1.2e-4
+    (1.4e-4 on 61 x 9; measured). Bound 1e-3: the issue's target; fixed dt = 0.1 gives 1.2e-4
     (BDF2 and FD4 at 41 x 9)."""
     run = jv.collapse(jv.Newtonian(0.79), rtol=1e-4, **LINEAR)
     assert run.status == "completed"
@@ -46,8 +47,9 @@ def test_default_steps_give_the_elastic_growth_rate():
     t = 12..24 the fitted rate is 1.4% above the Kelvin-Voigt 0.11860 even with fixed
     dt = 0.05 (a slower mode has not died out yet: over 6..24 it is 2.1%, over 18..24
     0.96%, on 61 x 9), so the reference is a fixed-step run at dt = 0.1 (its BDF2 error
-    (omega dt)^2/3 = 5e-5). The old default was 1.9% off it on 41 x 9 (1.6% on 61 x 9); the
-    deviation scale 4.6e-4 (7e-5 on 61 x 9; measured). Bound 1e-3, the issue's target."""
+    (omega dt)^2/3 = 5e-5). The old default was 1.9% off it on 41 x 9 (1.9% on 61 x 9,
+    benchmarks/results/eulerian.json part linear); the deviation scale 4.6e-4 (5.0e-4 on
+    61 x 9; measured). Bound 1e-3, the issue's target."""
     mat = jv.OldroydB(0.0119, float("inf"), 0.79)
     fixed = jv.collapse(mat, rtol=None, **{**LINEAR, "dt": 0.1})
     run = jv.collapse(mat, rtol=1e-4, **LINEAR)
@@ -275,8 +277,59 @@ def test_cli_ptt_and_mooney_rivlin_limits(tmp_path):
     (["--model", "rolie-poly", "--lam", "1", "--tau-R", "2"], "--tau-R"),
     (["--model", "oldroyd-b", "--epsilon", "0.1"], "--epsilon does not apply"),
     (["--model", "mooney-rivlin", "--C2", "0.7"], "--C2"),
+    (["--modes", "0.1:1", "--G", "0.2"], "not with --G"),
+    (["--modes", "0.1:1", "--method", "mixed"], "--method eulerian"),
+    (["--modes", "0.1"], "expected G:lam"),
+    (["--model", "giesekus", "--modes", "0.1:1"], "--model oldroyd-b"),
 ])
 def test_cli_thread_models_refused_clearly(tmp_path, argv, fragment, capsys):
     rc = cli(["collapse", *argv, "--nxi", "21", "--neta", "5", "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err
     assert rc == 2 and fragment in err and len(err.strip().splitlines()) == 1, err
+
+
+# ------------------------------------------------------------ multi-mode threads (method I)
+
+SPECTRUM = dict(eps=0.05, n_xi=21, n_eta=7, dt=0.5, t_end=1.0, rtol=None)
+
+
+def test_two_modes_of_one_time_are_one_mode():
+    """Modes of one relaxation time with moduli 0.3 G and 0.7 G carry the same A as a single
+    mode of modulus G (the same equation), and their stresses add to G (A - I): the same
+    run as OldroydB(G, lam), to Newton's 1e-10 on fixed steps."""
+    G, lam, Oh = 0.1, 5.0, 0.79
+    one = jv.collapse(jv.OldroydB(G, lam, Oh), **SPECTRUM)
+    two = jv.collapse(jv.MultiMode([jv.OldroydB(0.3 * G, lam), jv.OldroydB(0.7 * G, lam)],
+                                   eta_s=Oh), **SPECTRUM)
+    assert two.scene.n_polymer == 8 and one.scene.n_polymer == 4
+    np.testing.assert_allclose(two.history["h_min"], one.history["h_min"], rtol=1e-10)
+    for k in ("elastic", "polymer_dissipation", "kinetic"):
+        np.testing.assert_allclose(two.history[k], one.history[k], rtol=1e-8, atol=1e-14)
+    A = two.state().A
+    assert A.shape == (21, 7, 2, 4)
+    np.testing.assert_allclose(A[:, :, 0], A[:, :, 1], atol=1e-12)
+
+
+def test_mode_order_does_not_matter():
+    """Two modes of different times, listed in either order: the same run (each mode relaxes
+    with its own time and slip), and different from one mode (they are not equivalent)."""
+    a, b = jv.OldroydB(0.05, 2.0), jv.JohnsonSegalman(0.05, 20.0, 0.8)
+    ab = jv.collapse(jv.MultiMode([a, b], eta_s=0.79), **SPECTRUM)
+    ba = jv.collapse(jv.MultiMode([b, a], eta_s=0.79), **SPECTRUM)
+    np.testing.assert_allclose(ab.history["h_min"], ba.history["h_min"], rtol=1e-10)
+    A, B = ab.state().A, ba.state().A
+    np.testing.assert_allclose(A[:, :, 0], B[:, :, 1], atol=1e-10)
+    assert np.max(np.abs(A[:, :, 0] - A[:, :, 1])) > 1e-6
+
+
+def test_cli_runs_a_spectrum(tmp_path):
+    """``--modes G:lam,...``: volume kept and the free energy never rising (as for the
+    single-mode families above)."""
+    out = tmp_path / "modes"
+    base = [a for a in TINY if a not in ("--G", "0.1")]
+    assert cli(["collapse", *base, "--modes", "0.05:2,0.05:inf", "--out", str(out)]) == 0
+    assert json.loads((out / "summary.json").read_text())["modes"] == "0.05:2,0.05:inf"
+    H = np.loadtxt(out / "history.csv", delimiter=",", skiprows=1)
+    assert abs(H[-1, 4] / H[0, 4] - 1) < 1e-6
+    E = H[:, 5] + H[:, 6] + H[:, 7]
+    assert np.all(np.diff(E) <= 1e-12 * E[0])

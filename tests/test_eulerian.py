@@ -186,13 +186,17 @@ def test_adaptive_steps_converge_with_the_tolerance():
     ref = eu.collapse(mat, dt=0.025, **kw).history
     errs, steps = [], []
     for rtol in (1e-3, 1e-4):
-        H = eu.collapse(mat, dt=0.05, rtol=rtol, atol=rtol, **kw).history
+        # the default error scale (the deviation; atol only a guard against zero). With
+        # atol = rtol, once used here to make the |u| scale relative, the floor dominates
+        # the deviation scale and the ratio below falls to 2.4
+        H = eu.collapse(mat, dt=0.05, rtol=rtol, **kw).history
         assert np.ptp(H["dt"][2:]) > 0.1 * np.max(H["dt"])  # the step really adapts
         errs.append(abs(H["h_min"][-1] - ref["h_min"][-1]))
         steps.append(len(H["t"]) - 1)
     assert steps[0] < steps[1] < len(ref["t"]) - 1
-    # 10^(2/3) = 4.6 (measured 3.6, errors 1.9e-2 and 5.4e-3); the fixed-step reference's
-    # own error is 7e-6 (a third of its difference to dt = 0.05), far below both
+    # 10^(2/3) = 4.6 (measured 6.4, errors 2.1e-3 and 3.3e-4; the next decade to 1e-5
+    # gives 4.2); the fixed-step reference's own error is 7e-6 (a third of its difference
+    # to dt = 0.05), far below both
     assert 2.5 < errs[0] / errs[1] < 10, errs
 
 
