@@ -29,9 +29,9 @@ import numpy as np
 from _common import merge_json, peak_gib
 
 import jaxvisco as jv
-from jaxvisco import _axisym as ax
-from jaxvisco import _banded as bd
-from jaxvisco import _equilibrium as eq
+from jaxvisco.solver import _banded as bd
+from jaxvisco.thread import _axisym as ax
+from jaxvisco.thread import _equilibrium as eq
 
 
 def run(Gs, n_xi, n_eta):

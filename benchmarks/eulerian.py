@@ -47,8 +47,8 @@ import numpy as np
 from _common import merge_json, peak_gib, timed
 
 import jaxvisco as jv
-from jaxvisco import _bdf
-from jaxvisco import _eulerian as eu
+from jaxvisco.solver import _bdf
+from jaxvisco.thread import _eulerian as eu
 
 FIG3 = dict(G=0.0119, Oh=0.79, eps=0.05)
 
@@ -91,7 +91,7 @@ def assembly(grids):
     scale, and the largest difference between the two Jacobians."""
     import jax.numpy as jnp
 
-    from jaxvisco import _banded as bd
+    from jaxvisco.solver import _banded as bd
 
     recs = []
     for g in grids:
@@ -128,7 +128,7 @@ def assembly(grids):
 
 
 # The step control's changes of issues 13 and 29, switched on one at a time (each row keeps
-# the ones above it): integrator options of jaxvisco._bdf.integrate and the error scale
+# the ones above it): integrator options of jaxvisco.solver._bdf.integrate and the error scale
 STATE = {"error_scale": "state"}
 ADAPTIVE_STAGES = (
     ("error control only (before)", {"newton_safety": None, "hold": (1.0, 1.0),

@@ -25,8 +25,8 @@ import numpy as np
 from _common import peak_gib, write_json
 
 import jaxvisco as jv
-from jaxvisco import _eulerian as eu
-from jaxvisco._plots import comparison_figure
+from jaxvisco.thread import _eulerian as eu
+from jaxvisco.thread._plots import comparison_figure
 
 G = 0.0119
 HERE = Path(__file__).parent / "results"

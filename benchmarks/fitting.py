@@ -157,7 +157,7 @@ def cli_cache(tmp):
     for k in range(3):
         out = Path(tmp) / f"o{k}.json"
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "jaxvisco._cli", "fit", "--data",
+        subprocess.run([sys.executable, "-m", "jaxvisco.cli", "fit", "--data",
                         f"{s1}:startup-shear:rate=1", "--data", f"{s2}:saos", "--model",
                         "giesekus", "--fit", "G,lam,alpha", "--fixed", "eta_s=0.1",
                         "--cache-dir", str(Path(tmp) / "cache"), "--json", str(out)],

@@ -32,8 +32,8 @@ import scipy.sparse.linalg as spl
 from _common import peak_gib, write_json
 
 import jaxvisco as jv
-from jaxvisco import _banded as bd
-from jaxvisco import _eulerian as eu
+from jaxvisco.solver import _banded as bd
+from jaxvisco.thread import _eulerian as eu
 
 FIG3 = dict(G=0.0119, Oh=0.79, eps=0.05)
 

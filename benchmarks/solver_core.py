@@ -13,7 +13,7 @@ For each size, in one process and on the same matrix:
   smallest grid, where it is already 20x slower) and LAPACK's banded ``dgbtrf``/``dgbtrs`` on
   the scalar band form;
 - factor time of the same scan with BLAS on one thread, and of the two-ended factorization
-  (``jaxvisco._banded.factor_parallel``: top and bottom swept towards the middle as two
+  (``jaxvisco.solver._banded.factor_parallel``: top and bottom swept towards the middle as two
   programs side by side, the thread step's default on a CPU with two cores), against
   ``dgbtrf`` at its better thread count;
 - factor and solve time of the partitioned factorization (``method="partitioned"``, the
@@ -41,8 +41,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from _common import peak_gib, timed, write_json
 
-from jaxvisco import _banded as bd
-from jaxvisco import _grid as gr
+from jaxvisco.solver import _banded as bd
+from jaxvisco.solver import _grid as gr
 
 FIELDS = 8  # u_r, u_z, p, A_rr, A_rz, A_zz, A_tt, h: the Eulerian Oldroyd-B unknowns per node
 PARITY = ("even", "odd", "even", "even", "odd", "even", "even", "even")

@@ -25,7 +25,7 @@ def ensure_x64() -> None:
 
 @functools.cache
 def solver_compile_options() -> dict:
-    """XLA options for the thread's time step (:mod:`jaxvisco._bdf`).
+    """XLA options for the thread's time step (:mod:`jaxvisco.solver._bdf`).
 
     On the CPU: XLA's LLVM-IR fusion emitters instead of its newer MLIR ones
     (``xla_cpu_use_fusion_emitters=False``). The main job's step then compiles in 8-10 s

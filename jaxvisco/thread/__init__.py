@@ -1,0 +1,20 @@
+"""The capillary thread: the shared axisymmetric geometry (``_axisym``), the elastic
+equilibrium (Lagrangian), method I (Eulerian, ``_eulerian``) and method II (mixed
+Euler-Lagrange, ``_mixed``), their run driver (``_threadrun``) and figures (``_plots``).
+It builds on :mod:`jaxvisco.solver` and :mod:`jaxvisco.materials`; no method imports
+another."""
+
+from ._axisym import Thread as Thread
+from ._equilibrium import Continuation as Continuation
+from ._equilibrium import EquilibriumState as EquilibriumState
+from ._equilibrium import elastic_equilibrium as elastic_equilibrium
+from ._equilibrium import shear_modulus as shear_modulus
+from ._eulerian import Collapse as Collapse
+from ._eulerian import Scene as Scene
+from ._eulerian import ThreadState as ThreadState
+from ._eulerian import collapse as collapse
+from ._eulerian import collapse_fixed as collapse_fixed
+from ._mixed import MixedScene as MixedScene
+from ._mixed import MixedState as MixedState
+from ._mixed import collapse_mixed as collapse_mixed
+from ._mixed import collapse_mixed_fixed as collapse_mixed_fixed
