@@ -555,10 +555,14 @@ def _collapse(args) -> int:
     return 0 if run.status in ("steady", "breakup", "completed", "singular-map") else 3
 
 
+# argparse types the commands share
+real, positive, count = _real(), _real(positive=True), _count
+OVERWRITE = dict(action="store_true", help="replace the results already in --out")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="jaxvisco", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    real, positive, count = _real(), _real(positive=True), _count
 
     def command(name, **kw):
         c = sub.add_parser(name, **kw)
@@ -566,13 +570,19 @@ def build_parser() -> argparse.ArgumentParser:
         c.register("action", "store", _Store)
         return c
 
-    overwrite = dict(action="store_true", help="replace the results already in --out")
+    for add in (_add_rheometry, _add_fit, _add_equilibrium, _add_collapse):
+        add(command)
+    return p
 
+
+def _add_rheometry(command) -> None:
     r = command("rheometry", help="rheometry tour of the named models: table + figure")
     r.add_argument("--out", default="results/rheometry", help="output folder")
-    r.add_argument("--overwrite", **overwrite)
+    r.add_argument("--overwrite", **OVERWRITE)
     r.set_defaults(func=cmd_rheometry)
 
+
+def _add_fit(command) -> None:
     f = command("fit", help="fit material parameters to one or several CSV data files")
     f.add_argument("data", nargs="?",
                    help="CSV: header row; first column t, rate or omega (with --protocol); "
@@ -623,6 +633,8 @@ def build_parser() -> argparse.ArgumentParser:
                                        "~/.cache/jaxvisco)")
     f.set_defaults(func=cmd_fit)
 
+
+def _add_equilibrium(command) -> None:
     e = command("equilibrium", help="elastic equilibrium of the capillary thread "
                                     "(continuation in G)")
     e.add_argument("--G", type=positive, action="append",
@@ -638,9 +650,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--G-start", type=positive, default=100.0,
                    help="stiff start of continuation")
     e.add_argument("--out", default="results/equilibrium", help="output folder")
-    e.add_argument("--overwrite", **overwrite)
+    e.add_argument("--overwrite", **OVERWRITE)
     e.set_defaults(func=cmd_equilibrium)
 
+
+def _add_collapse(command) -> None:
     c = command("collapse", help="dynamics of the capillary thread: Eulerian (method I) "
                                  "or mixed Euler-Lagrange (method II)")
     c.add_argument("--method", default="eulerian", choices=("eulerian", "mixed"),
@@ -715,7 +729,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lam = inf with a = +-1: advect the reference map (labels, stable at "
                         "rest; the auto choice) or A itself (the paper's method I)")
     c.add_argument("--out", default="results/collapse", help="output folder")
-    c.add_argument("--overwrite", **overwrite)
+    c.add_argument("--overwrite", **OVERWRITE)
     c.add_argument("--resume", help="continue the run saved in this folder (with a later "
                                     "--t-end, say)")
     c.add_argument("--no-compile-cache", action="store_true",
@@ -723,7 +737,6 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--cache-dir", help="folder of the compilation cache (default: "
                                        "~/.cache/jaxvisco)")
     c.set_defaults(func=cmd_collapse)
-    return p
 
 
 def main(argv=None) -> int:

@@ -303,6 +303,18 @@ class Stepper(eqx.Module, strict=True):
                    fac_coef=float(get("fac_coef")), fac_at=at)
 
 
+def _predictor(ts, us, t1, w, first):
+    """The state at ``t1`` extrapolated from the accepted ``us`` at ``ts``: quadratic through
+    the last three (the Newton guess, and the Milne predictor of the error estimate, O(dt^3)
+    like BDF2), linear (step ratio ``w``) through the last two, constant on the first step."""
+    if len(ts) >= 3:
+        tq = np.array(ts[-3:])
+        lag = [np.prod([(t1 - tq[m]) / (tq[i] - tq[m]) for m in range(3) if m != i])
+               for i in range(3)]
+        return sum(c * us[-3 + i] for i, c in enumerate(lag))
+    return us[-1] if first else us[-1] + w * (us[-1] - us[-2])
+
+
 def deviation_scale(deviation, atol: float, rtol: float) -> np.ndarray:
     """``atol + rtol D_j`` for each state column ``j``: the error scale of
     ``error_scale="deviation"``, with ``D_j`` the largest ``|u - reference|`` of column ``j``
@@ -484,16 +496,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         a0 = float(bdf2_coefficients(dt, dt_prev, first, xp=np)[0])
         fresh = not (reuse_factors and fac_coef is not None
                      and abs(a0 / dt - fac_coef) <= reuse_change * fac_coef)
-        if len(ts) >= 3:
-            # quadratic extrapolation through the last three accepted states: the Newton
-            # guess, and the Milne predictor of the error estimate (O(dt^3) like BDF2)
-            tq, t1 = np.array(ts[-3:]), t + dt
-            lag = [np.prod([(t1 - tq[m]) / (tq[i] - tq[m]) for m in range(3) if m != i])
-                   for i in range(3)]
-            pred = sum(c * us[-3 + i] for i, c in enumerate(lag))
-        else:
-            w = dt / dt_prev
-            pred = us[-1] if first else us[-1] + w * (us[-1] - np.asarray(u_prev))
+        pred = _predictor(ts, us, t + dt, dt / dt_prev, first)
         scale = None
         if deviation is not None and rtol is not None:
             scale = np.broadcast_to(deviation_scale(deviation, atol, rtol), np.shape(u))

@@ -254,6 +254,35 @@ ATOL = {"state": 1e-6, "deviation": 1e-12}
 DT_MAX = 10.0
 
 
+def _resumed(resume, record, shape, t_end, rtol, columns, output_columns):
+    """What a run resumed from the checkpoint ``resume`` starts from: ``(u, t, stepper,
+    history, snapshot times, snapshots, output)``; refuses a checkpoint of another grid,
+    scene or run (naming what differs) and one that is already at ``t_end``."""
+    ck = read_checkpoint(resume)
+    if tuple(ck["u"].shape) != shape:
+        raise ValueError(f"checkpoint {resume} is for another grid or scene "
+                         f"(state {ck['u'].shape}, expected {shape})")
+    if ck["record"] is not None:
+        diff = record_mismatch(ck["record"], record)
+        if diff:
+            raise ValueError(f"checkpoint {resume} is from another run: " + "; ".join(
+                f"{k} was {_lookup(ck['record'], k)!r}, now {_lookup(record, k)!r}"
+                for k in diff))
+    t0 = float(ck["t"])
+    if not t_end > t0:
+        raise ValueError(f"the checkpoint is at t = {t0:.6g}: t_end = {t_end} is not later")
+    stepper = _bdf.Stepper.from_arrays(ck)
+    if stepper is None:  # a checkpoint of before the stepper state was saved
+        stepper = _old_stepper(ck, rtol)
+    # checkpoints from before a history column existed: NaN for that column
+    hist = {k: list(ck["history_" + k]) if "history_" + k in ck else
+            [float("nan")] * len(ck["history_t"]) for k in columns}
+    output = {k: list(ck["output_" + k]) if "output_" + k in ck else []
+              for k in output_columns}
+    return (jnp.asarray(ck["u"]), t0, stepper, hist, list(ck["snapshot_times"]),
+            list(ck["snapshots"]), output)
+
+
 def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=HISTORY,
           dt: float, t_end: float, dt_min=None, dt_max=None, rtol=None, atol=None,
           h_break: float = 0.02, steady_speed: float = 1e-6, steady_window: float = 1.0,
@@ -331,30 +360,8 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
     previous, t0, dt_first = None, 0.0, dt
     nx = np.shape(u_init)[0]
     if resume is not None:
-        ck = read_checkpoint(resume)
-        if tuple(ck["u"].shape) != (nx, block):
-            raise ValueError(f"checkpoint {resume} is for another grid or scene "
-                             f"(state {ck['u'].shape}, expected {(nx, block)})")
-        if ck["record"] is not None:
-            diff = record_mismatch(ck["record"], record)
-            if diff:
-                raise ValueError(f"checkpoint {resume} is from another run: " + "; ".join(
-                    f"{k} was {_lookup(ck['record'], k)!r}, now {_lookup(record, k)!r}"
-                    for k in diff))
-        u_init = jnp.asarray(ck["u"])
-        t0 = float(ck["t"])
-        if not t_end > t0:
-            raise ValueError(f"the checkpoint is at t = {t0:.6g}: t_end = {t_end} is not later")
-        previous = _bdf.Stepper.from_arrays(ck)
-        if previous is None:  # a checkpoint of before the stepper state was saved
-            previous = _old_stepper(ck, rtol)
-        for k in columns:
-            # checkpoints from before a history column existed: NaN for that column
-            hist[k] = list(ck["history_" + k]) if "history_" + k in ck else \
-                [float("nan")] * len(ck["history_t"])
-        snaps_t, snaps = list(ck["snapshot_times"]), list(ck["snapshots"])
-        output = {k: list(ck["output_" + k]) if "output_" + k in ck else []
-                  for k in output_columns}
+        u_init, t0, previous, hist, snaps_t, snaps, output = _resumed(
+            resume, record, (nx, block), t_end, rtol, columns, output_columns)
     else:
         snaps_t, snaps = [t0], [np.asarray(u_init)]
         output = {k: [] for k in output_columns}
