@@ -504,8 +504,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
         # the error test's on that column, where the perturbation lives (per column, the
         # chord iteration would chase columns that barely move: 30% more factorizations
         # in the main job)
-        tol_u = (jnp.full(np.shape(u), newton_safety * float(np.max(scale)))
-                 if weighted_newton else None)
+        tol_u = jnp.asarray(newton_safety * float(np.max(scale))) if weighted_newton else None
         # ``first`` traced too: one compiled step serves the BDF1 start and the BDF2 steps
         ctx = context(u, u_prev, g, t, dt, dt_prev, first, tol_u)
         sol, at = step(ctx, fac, jnp.asarray(fresh), pred)

@@ -103,7 +103,7 @@ def _running(s: _State, max_steps):
 
 def _step_small(dx, dy, u, g, alpha, rtol, atol, tol_u):
     """Newton's step test: ``|alpha delta| <= atol + rtol |(u, g)|`` (RMS norms), or with
-    ``tol_u`` (an array like ``u``, the tolerance of each unknown) the weighted RMS
+    ``tol_u`` (broadcastable to ``u``: a tolerance per unknown, or one for all) the weighted RMS
     ``|alpha delta / tol| <= 1``, the global unknowns weighted by ``atol + rtol |g|``."""
     if tol_u is None:
         return alpha * _rms(dx, dy) <= atol + rtol * _rms(u, g)
@@ -265,8 +265,9 @@ def host_counted(s: _State) -> _State:
 def host_iterate(fn, s: _State, fac, args, *, rtol, atol, ftol, max_steps, chord,
                  contraction, max_halvings, tol_u=None) -> _State:
     """Iterations on the factors ``fac`` until convergence, failure, ``max_steps`` or a
-    requested refactorization (``need``); ``tol_u`` (an array like ``u``, may be traced)
-    replaces the step test's ``atol + rtol |u|`` by a tolerance per unknown."""
+    requested refactorization (``need``); ``tol_u`` (broadcastable to ``u``, may be
+    traced) replaces the step test's ``atol + rtol |u|`` by a tolerance per unknown (or one
+    for all)."""
     return jax.lax.while_loop(
         lambda s: _running(s, max_steps) & ~s.need,
         lambda s: _iteration(fn, s, fac, args, rtol, atol, ftol, chord, contraction,
