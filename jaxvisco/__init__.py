@@ -8,6 +8,7 @@ viscoelasticity and elasticity": an energy W(A), a relaxation law, a slip parame
 """
 
 from . import _config  # noqa: F401  (enables x64 first)
+from ._compile_cache import enable_compilation_cache as enable_compilation_cache
 from ._status import NewtonResult as NewtonResult
 from ._status import RunStatus as RunStatus
 from .materials._flowcurve import AbstractFlowCurve as AbstractFlowCurve

@@ -42,6 +42,15 @@ def enable(path) -> str | None:
     return str(path)
 
 
+def enable_compilation_cache(path=None) -> str | None:
+    """Keep XLA's compiled programs on disk so that a new Python process (a notebook
+    restarted, a script run again) loads instead of compiling them: the command line's
+    cache (``~/.cache/jaxvisco``, one folder per jax version) or ``path``. Call it before
+    anything compiles; returns the folder, or None if it cannot be written. Tracing the
+    Python is not spared, compiling is."""
+    return enable(default_cache_dir() if path is None else path)
+
+
 def enable_for_cli(args) -> str | None:
     """The cache as the flags ``--no-compile-cache`` / ``--cache-dir`` ask."""
     if getattr(args, "no_compile_cache", False):
@@ -87,12 +96,14 @@ _exports: Path | None = None
 
 
 @functools.cache
-def _source_digest() -> str:
-    """A digest of jaxvisco's own source: an export from other code is never reused (read
-    once per process)."""
+def _source_digest(root: Path | None = None) -> str:
+    """A digest of jaxvisco's own source (of the package at ``root``, default this one),
+    every module of every subpackage: an export from other code is never reused (read once
+    per process)."""
     h = hashlib.sha256()
-    for f in sorted(Path(__file__).parent.glob("*.py")):
-        h.update(f.name.encode())
+    root = Path(__file__).parent if root is None else Path(root)
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:16]
 

@@ -104,3 +104,20 @@ def test_every_subpackage_is_a_folder_of_private_modules():
         mods = [p.name for p in (PACKAGE / sub).glob("*.py")]
         assert "__init__.py" in mods
         assert all(m.startswith("_") for m in mods), (sub, mods)
+
+
+def test_the_export_key_reads_every_subpackage(tmp_path):
+    """The command line's stored traced programs are keyed by a digest of the package's
+    source: a change in any subpackage's module must change it (before the subpackages,
+    the digest read the top folder alone)."""
+    import shutil
+
+    from jaxvisco import _compile_cache
+
+    copy = tmp_path / "jaxvisco"
+    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    digest = _compile_cache._source_digest.__wrapped__  # not the per-process cache
+    before = digest(copy)
+    target = copy / "fitting" / "_fit.py"
+    target.write_text(target.read_text() + "\n# changed\n")
+    assert digest(copy) != before

@@ -284,7 +284,7 @@ def read_spec(path: Path) -> dict:
             raise CLIError(f"--spec {path}: unknown key {k!r} (known: {', '.join(SPEC_KEYS)})")
         if not isinstance(v, SPEC_KEYS[k]) or (SPEC_KEYS[k] is int and isinstance(v, bool)):
             raise CLIError(f"--spec {path}: {k} has the wrong type ({type(v).__name__})")
-    for key, allowed in (("weighting", ("rms", "relative")),
+    for key, allowed in (("weighting", ("auto", "rms", "relative")),
                          ("method", ("levenberg-marquardt", "adam", "lbfgs"))):
         if key in spec and spec[key] not in allowed:
             raise CLIError(f"--spec {path}: {key} must be one of {', '.join(allowed)}, got "
@@ -547,10 +547,16 @@ def cmd_fit(args) -> int:
             out[d] = {"value": v, "stderr": None, "determined": False}
             continue
         rel = e / abs(v) if v != 0 else float("inf")
-        say(f"  {d:<10} {v:>14.6g} {e:>12.3g} {100 * rel:>7.2f}%")
-        out[d] = {"value": v, "stderr": e, "determined": True}
+        poor = n in res.poorly_determined  # determined, but the error exceeds the value
+        say(f"  {d:<10} {v:>14.6g} {e:>12.3g} {100 * rel:>7.2f}%"
+            + ("  error > value" if poor else ""))
+        out[d] = {"value": v, "stderr": e, "determined": True, "error_exceeds_value": poor}
     for n, v in fixed.items():
         say(f"  {n:<10} {v:>14.6g} {'(fixed)':>12}")
+    poor = [shown[n] for n in names if n in res.poorly_determined]
+    if poor:
+        say(f"  warning: the data do not determine {', '.join(poor)} to one significant "
+            f"digit (standard error above the value)")
     order = [list(res.names).index(n) for n in names]
     corr = np.asarray(res.correlation)[np.ix_(order, order)]
     labels = [shown[n] for n in names]

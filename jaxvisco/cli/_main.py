@@ -1,6 +1,6 @@
 """The ``jaxvisco`` command line: ``jaxvisco rheometry`` (demo), ``jaxvisco fit``,
 ``jaxvisco equilibrium`` (the elastic thread) and ``jaxvisco collapse`` (its dynamics, method I
-or II)."""
+or II); ``DESCRIPTION`` is what ``jaxvisco --help`` says of it."""
 
 import argparse
 import json
@@ -163,6 +163,10 @@ def cmd_fit(args) -> int:
 
 
 ENERGIES = ("neo-hookean", "mooney-rivlin", "gent", "lower-convected")
+# the names of the same elastic limits in the rate-type vocabulary (jv.UCM(G, inf) is the
+# neo-Hookean solid, jv.LCM(G, inf) the lower-convected one)
+ENERGY_ALIASES = {"ucm": "neo-hookean", "oldroyd-b": "neo-hookean", "lcm": "lower-convected",
+                  "oldroyd-a": "lower-convected"}
 
 
 def _elastic_material(args):
@@ -190,6 +194,7 @@ def cmd_equilibrium(args) -> int:
 
     Gs = args.G or [0.2, 0.1]
     given = getattr(args, "_given", set())
+    args.model = ENERGY_ALIASES.get(args.model, args.model)
     if args.model not in ENERGIES:
         raise CLIError(f"unknown --model {args.model!r}; choose from {', '.join(ENERGIES)}")
     for flag, model in (("C2", "mooney-rivlin"), ("L", "gent")):
@@ -512,7 +517,8 @@ def _collapse(args) -> int:
                   checkpoint=out / "checkpoint.npz", checkpoint_every=args.checkpoint_every,
                   checkpoint_steps=args.checkpoint_steps, checkpoint_dt=args.checkpoint_dt,
                   max_steps=args.max_steps, history_file=out / "history.csv",
-                  handle_signals=True, resume=out / "checkpoint.npz" if resume else None,
+                  handle_signals=True, quiet=True,  # the CLI says "compiling ..." itself
+                  resume=out / "checkpoint.npz" if resume else None,
                   progress=progress, output_dt=args.output_dt)
         try:
             if method == "mixed":
@@ -560,12 +566,25 @@ real, positive, count = _real(), _real(positive=True), _count
 OVERWRITE = dict(action="store_true", help="replace the results already in --out")
 
 
+DESCRIPTION = ("Differentiable elastic and viscoelastic materials and capillary threads: "
+               "the rheometry tour, fits of material parameters to data, the elastic "
+               "equilibrium of a thread and its dynamics (methods I and II). "
+               "'jaxvisco COMMAND --help' for each command's options.")
+
+
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's default in its help (argparse's defaults formatter)."""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="jaxvisco", description=__doc__)
+    from .. import __version__
+
+    p = _Parser(prog="jaxvisco", description=DESCRIPTION, formatter_class=_Help)
+    p.add_argument("--version", action="version", version=f"jaxvisco {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def command(name, **kw):
-        c = sub.add_parser(name, **kw)
+        c = sub.add_parser(name, description=kw.get("help"), formatter_class=_Help, **kw)
         c.register("action", None, _Store)
         c.register("action", "store", _Store)
         return c
@@ -616,11 +635,17 @@ def _add_fit(command) -> None:
     f.add_argument("--gamma", type=positive, default=1.0, help="surface tension (caber)")
     f.add_argument("--R0", type=positive, default=1.0, help="initial radius (caber)")
     f.add_argument("--method", default="levenberg-marquardt",
-                   choices=["levenberg-marquardt", "adam", "lbfgs"])
-    f.add_argument("--max-steps", type=count(1), default=200)
-    f.add_argument("--weighting", default="rms", choices=("rms", "relative"),
-                   help="scale of data without NAME_err: each observable's RMS, or each "
-                        "point's magnitude (relative errors; the default with --modes)")
+                   choices=["levenberg-marquardt", "adam", "lbfgs"],
+                   help="the optimiser: levenberg-marquardt (optimistix, forward-mode "
+                        "Jacobians; fastest for a handful of parameters), or adam or lbfgs "
+                        "(optax, reverse-mode gradients)")
+    f.add_argument("--max-steps", type=count(1), default=200,
+                   help="most optimiser steps (a fit that stops there is reported as not "
+                        "converged)")
+    f.add_argument("--weighting", default="auto", choices=("auto", "rms", "relative"),
+                   help="scale of data without NAME_err: each point's magnitude (relative "
+                        "errors) or each observable's RMS; auto: relative for data of one "
+                        "sign spanning more than a decade, else the RMS (--modes: relative)")
     f.add_argument("--absolute-sigma", action="store_true",
                    help="take the NAME_err columns as absolute standard deviations (standard "
                         "errors not rescaled by chi2_red)")
@@ -639,7 +664,9 @@ def _add_equilibrium(command) -> None:
                                     "(continuation in G)")
     e.add_argument("--G", type=positive, action="append",
                    help="modulus mu R0/gamma (repeat for several; default 0.2 and 0.1)")
-    e.add_argument("--model", default="neo-hookean", help=", ".join(ENERGIES))
+    e.add_argument("--model", default="neo-hookean",
+                   help=", ".join(ENERGIES) + "; ucm and oldroyd-b (lam = inf) are "
+                        "neo-hookean, lcm and oldroyd-a lower-convected")
     e.add_argument("--C2", type=real, default=0.1,
                    help="Mooney-Rivlin C2 (C1 = 0.5 - C2: unit small-strain modulus)")
     e.add_argument("--L", type=_real(lower=math.sqrt(3), lower_open=True), default=10.0,
@@ -688,11 +715,10 @@ def _add_collapse(command) -> None:
                    help="Mooney-Rivlin C2 in units of --G (C1 = G (1/2 - C2))")
     c.add_argument("--eps", type=real, default=0.05, help="perturbation amplitude")
     c.add_argument("--nxi", type=count(5), default=201,
-                   help="xi points (Fig. 3: 101 under-resolves the thread/drop junction)")
+                   help="xi points (axial), on the half period from neck to bulge")
     c.add_argument("--neta", type=count(3), default=9, help="Chebyshev eta points")
     c.add_argument("--dt", type=positive, default=0.05,
-                   help="the first step, or with --rtol off every step (Fig. 3: lam = inf "
-                        "keeps the collapse's dt^2 error; h_min(60) 6e-5 off at dt 0.1)")
+                   help="the first step, or with --rtol off every step")
     c.add_argument("--t-end", type=positive, default=1000.0,
                    help="end time; the run stops earlier when steady (--steady-speed)")
     c.add_argument("--max-steps", type=count(1), default=100_000,
@@ -705,10 +731,9 @@ def _add_collapse(command) -> None:
                    help="also write output.csv: the history's diagnostics every this much "
                         "time, from BDF2's interpolant (the steps are not forced onto it)")
     c.add_argument("--dt-max", type=positive, default=None,
-                   help="largest step with --rtol (default 10)")
+                   help="largest step with --rtol (none given: 10)")
     c.add_argument("--steady-speed", type=positive, default=1e-5,
-                   help="status steady once the largest speed stays below this (the Fig. 3 "
-                        "rest state at 9 x 201 keeps 1.4e-6) ...")
+                   help="status steady once the largest speed stays below this ...")
     c.add_argument("--steady-window", type=_real(lower=0.0), default=1.0,
                    help="... for this long (time units)")
     c.add_argument("--energy-rtol", type=positive, default=1e-3,

@@ -223,6 +223,28 @@ def _transform(name, bounds, model):
     return _Transform("sigmoid", float(lo), float(hi))
 
 
+def _inside(name, t, v):
+    """A start ``v`` that lies on its bound (``eta_s = 0`` with the default bound 0, say) moved
+    just inside, where the transform is finite: ``lo + 1e-3 max(1, |lo|)`` (in the logarithm
+    the optimiser then moves decades in a few steps), or by 1e-3 of the interval; a warning
+    says so. Other starts are returned as they are."""
+    if t.kind == "identity" or not np.ndim(v) == 0:
+        return v
+    x = float(v)
+    if x == t.lo:
+        new = t.lo + (1e-3 * max(1.0, abs(t.lo)) if t.kind == "exp" else 1e-3 * (t.hi - t.lo))
+    elif t.kind == "sigmoid" and x == t.hi:
+        new = t.hi - 1e-3 * (t.hi - t.lo)
+    else:
+        return v
+    import warnings
+
+    warnings.warn(f"jaxvisco.fit: the starting value {name} = {x:g} lies on its bound; "
+                  f"starting at {new:g} instead (give the model another value to choose)",
+                  stacklevel=3)
+    return jnp.asarray(new, jnp.asarray(v).dtype)
+
+
 # --------------------------------------------------------------------------- fit
 
 
@@ -231,10 +253,12 @@ class FitResult(eqx.Module, strict=True):
 
     ``model`` carries the fitted shared values and ``models`` the material of each
     experiment (with its own ``NAME@k`` values); ``values`` and ``stderr`` map each fitted name to
-    its estimate and standard error; ``covariance`` is in the order of ``names``; ``cost`` is
-    ``sum r^2 / 2`` at the optimum; ``converged`` says whether the optimiser met its tolerance
-    and every data point has a prediction; ``message`` says why not. ``determined[name]`` is
-    False for a parameter the data do not fix (infinite standard error). ``correlation`` is
+    its estimate and standard error (plain floats; ``print(result)`` shows
+    :meth:`summary`, the command line's table); ``covariance`` is in the order of ``names``;
+    ``cost`` is ``sum r^2 / 2`` at the optimum; ``converged`` says whether the optimiser met
+    its tolerance and every data point has a prediction; ``message`` says why not.
+    ``determined[name]`` is False for a parameter the data do not fix (infinite standard
+    error). ``correlation`` is
     the correlation matrix (NaN in the rows of undetermined parameters); ``chi2_red`` is
     ``RSS / (n - p)``; ``aic = n ln(RSS/n) + 2p`` and ``bic = n ln(RSS/n) + p ln n``
     (Gaussian errors of unknown variance) or, with ``absolute_sigma``, ``RSS + 2p`` and
@@ -261,6 +285,36 @@ class FitResult(eqx.Module, strict=True):
     method: str = eqx.field(static=True)
     message: str = eqx.field(static=True)
 
+    @property
+    def poorly_determined(self) -> tuple:
+        """The fitted names whose standard error exceeds their value: determined in the
+        strict sense (a finite error), but not by these data to even one significant digit."""
+        return tuple(n for n in self.names if self.determined[n]
+                     and not abs(self.stderr[n]) <= abs(self.values[n]))
+
+    def summary(self) -> str:
+        """The fit as the command line reports it: the outcome, the statistics and one row per
+        parameter (value, standard error, relative error, or why it is not determined)."""
+        head = (f"{self.method}: {self.message}; {self.n_data} data points, "
+                f"{int(self.steps)} steps, chi2_red {float(self.chi2_red):.4g}, "
+                f"AIC {float(self.aic):.5g}, BIC {float(self.bic):.5g}")
+        rows = [head, f"  {'parameter':<12} {'value':>14} {'std. error':>12} {'rel.':>8}"]
+        for n in self.names:
+            v, e = self.values[n], self.stderr[n]
+            if not self.determined[n]:
+                rows.append(f"  {n:<12} {v:>14.6g} {'undetermined':>12}")
+            else:
+                rel = f"{abs(e / v):.2%}" if v != 0 else "-"
+                poor = "  error > value" if n in self.poorly_determined else ""
+                rows.append(f"  {n:<12} {v:>14.6g} {e:>12.3g} {rel:>8}{poor}")
+        if self.poorly_determined:
+            rows.append(f"  the data do not determine {', '.join(self.poorly_determined)}: "
+                        f"standard error above the value")
+        return "\n".join(rows)
+
+    def __str__(self) -> str:
+        return self.summary()
+
 
 def _split(name):
     """``"lam@2"`` -> ``("lam", 1)``: the parameter of the second experiment only (1-based,
@@ -282,8 +336,15 @@ def experiment_models(model, names, theta, n_experiments):
     return [replace_parameters(base, o) if o else base for o in own]
 
 
+# "auto" weighs an observable relative when its data have one sign and span more than this
+# factor (a decade): rheometer data over decades of rate or frequency, whose noise grows with
+# the signal; data that change sign (LAOS) or stay within a decade keep their RMS
+AUTO_SPAN = 10.0
+WEIGHTINGS = ("auto", "rms", "relative")
+
+
 def _residual_fn(model, names, transforms, experiments, adjoint, solver=None,
-                 weighting="rms"):
+                 weighting="auto"):
     scales = []
     for exp in experiments:
         for name, y in exp.data.items():
@@ -294,8 +355,12 @@ def _residual_fn(model, names, transforms, experiments, adjoint, solver=None,
             big = jnp.max(jnp.abs(y))
             rms = big * jnp.sqrt(jnp.mean((y / jnp.where(big > 0, big, 1.0)) ** 2))
             rms = jnp.where(rms > 0, rms, 1.0) * jnp.ones_like(y)
+            one_sign = jnp.all(y > 0) | jnp.all(y < 0)
             if weighting == "relative":
                 scales.append(jnp.where(jnp.all(y != 0), jnp.abs(y), rms))
+            elif weighting == "auto":
+                spans = jnp.max(jnp.abs(y)) > AUTO_SPAN * jnp.min(jnp.abs(y))
+                scales.append(jnp.where(one_sign & spans, jnp.abs(y), rms))
             else:
                 scales.append(rms)
 
@@ -391,7 +456,7 @@ def fit(
     absolute_sigma: bool = False,
     solver=None,
     rank_rtol: float = 1e-8,
-    weighting: str = "rms",
+    weighting: str = "auto",
 ) -> FitResult:
     """Fit the parameters ``params`` of ``model`` to ``experiments``.
 
@@ -414,15 +479,19 @@ def fit(
     direction is reported with ``determined[name] = False`` and an infinite standard error,
     never as ``+- 0``.
     ``weighting`` sets the scale of observables without ``sigma``: ``"rms"`` (the data's
-    root-mean-square, the default) or ``"relative"`` (each point's own magnitude: relative
-    errors, as for moduli spanning decades; data with zeros fall back to the RMS).
+    root-mean-square), ``"relative"`` (each point's own magnitude: relative errors, as for
+    moduli spanning decades; data with zeros fall back to the RMS) or ``"auto"`` (the
+    default: relative for an observable whose data have one sign and span more than a
+    decade, ``AUTO_SPAN``, else the RMS). With ``"rms"`` on a flow curve over five decades
+    of rate the high-viscosity plateau is fitted by a handful of points and the shear
+    thinning not at all: Carreau-Yasuda eta0 came out 33 +- 54 for a true 10.
     Prefer explicit solvers here: under forward-mode differentiation an implicit solver
     differentiates its per-step Newton solves, which fails at a rejected step whose Newton
     iteration diverged.
     """
     ensure_x64()
-    if weighting not in ("rms", "relative"):
-        raise ValueError(f"weighting must be 'rms' or 'relative', got {weighting!r}")
+    if weighting not in WEIGHTINGS:
+        raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {weighting!r}")
     if isinstance(experiments, Experiment):
         experiments = [experiments]
     experiments = list(experiments)
@@ -445,9 +514,11 @@ def fit(
     transforms = [_transform(n, bounds, model) for n in names]
     u0 = []
     for n, t, v in zip(names, transforms, theta0):
-        u = t.inverse(v)
+        u = t.inverse(_inside(n, t, v))
         if not np.isfinite(np.asarray(u)):
-            raise ValueError(f"the starting value {n} = {float(v)} is not inside its bounds")
+            span = f"({t.lo:g}, {t.hi:g})" if t.kind == "sigmoid" else f"> {t.lo:g}"
+            raise ValueError(f"the starting value {n} = {float(v)} is not inside its bounds "
+                             f"{span}: start the model there (or pass bounds=)")
         u0.append(u)
     u0 = jnp.stack(u0)
     n_data = sum(int(y.size) for e in experiments for y in e.data.values())
@@ -508,8 +579,8 @@ def fit(
         model=fitted,
         models=tuple(models),
         names=names,
-        values={n: theta[i] for i, n in enumerate(names)},
-        stderr={n: stderr[i] for i, n in enumerate(names)},
+        values={n: float(theta[i]) for i, n in enumerate(names)},
+        stderr={n: float(stderr[i]) for i, n in enumerate(names)},
         covariance=cov,
         determined={n: bool(d) for n, d in zip(names, determined)},
         correlation=jnp.asarray(correlation),
@@ -549,11 +620,14 @@ def _covariance(J, theta, s2, rank_rtol):
 
 
 def fit_loss(model: AbstractMaterial, experiments, params: Sequence[str], values, *,
-         solver=None) -> Array:
-    """``sum r^2 / 2`` at physical parameter ``values`` (differentiable, reverse mode)."""
+         solver=None, weighting: str = "auto") -> Array:
+    """``sum r^2 / 2`` at physical parameter ``values`` (differentiable, reverse mode), with
+    the residuals weighted as :func:`fit` weighs them."""
+    if weighting not in WEIGHTINGS:
+        raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {weighting!r}")
     if isinstance(experiments, Experiment):
         experiments = [experiments]
     names = tuple(params)
     _, res_theta = _residual_fn(model, names, [_transform(n, {}, model) for n in names],
-                                list(experiments), None, solver)
+                                list(experiments), None, solver, weighting)
     return 0.5 * jnp.sum(res_theta(list(values)) ** 2)

@@ -55,7 +55,14 @@ from ._axisym import (
     traction_balance,
     volume_integral,
 )
-from ._threadrun import HISTORY, Collapse, SceneResidual, drive, pinch_text
+from ._threadrun import (
+    HISTORY,
+    Collapse,
+    SceneResidual,
+    check_run_options,
+    drive,
+    pinch_text,
+)
 
 __all__ = ["HISTORY", "Collapse", "Scene", "collapse", "collapse_fixed"]
 
@@ -503,6 +510,11 @@ class ThreadState(eqx.Module, strict=True):
     r: np.ndarray
     z: np.ndarray
 
+    @property
+    def z_surface(self) -> np.ndarray:
+        """The axial positions of the surface points, where ``h`` is the radius."""
+        return self.z[:, -1]
+
 
 def thread_state(scene: Scene, u) -> ThreadState:
     """The named fields of the unknown vector ``u`` of ``scene``."""
@@ -581,6 +593,8 @@ def collapse(material: AbstractMaterial | MultiMode, *, eps: float = 0.05, n_xi:
     :func:`Residual`).
     """
     ensure_x64()
+    check_run_options(collapse, run_options, {
+        "method": "collapse is method I; method II is jaxvisco.collapse_mixed"})
     for name, v in (("dt", dt), ("t_end", t_end), ("h_break", h_break), ("atol", atol),
                     ("rtol", rtol), ("dt_max", dt_max)):
         if v is not None:
@@ -623,9 +637,11 @@ def collapse_fixed(material: AbstractMaterial, *, eps, n_xi: int, n_eta: int, dt
     """``n_steps`` BDF2 steps of size ``dt`` from rest, inside ``lax.scan`` with
     ``jax.checkpoint`` per step and implicit-function derivatives at each Newton solve:
     differentiable with respect to the material's parameters and ``eps`` (pass them as
-    arrays). Returns ``(t, h)`` with ``h`` of shape (n_steps + 1, n_xi) and the Newton result
-    codes. Call it under ``jax.jit``/``jax.grad``; ``Scene`` flags come from concrete
-    values, so build the material outside the traced function or keep lam/G concrete."""
+    arrays). Returns the 3-tuple ``(t, h, codes)``: ``t`` (n_steps + 1,), ``h`` of shape
+    (n_steps + 1, n_xi) and the Newton result codes of the steps (check them: a failed step
+    is not retried). Call it under ``jax.jit``/``jax.grad``. G, Oh and eps may be traced;
+    the scene's fields are chosen from the concrete lam and a (a traced lam keeps the
+    relaxation terms, a traced a the conformation tensor instead of labels)."""
     scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=0.0)
     res = Residual(scene)
     u0 = scene.initial_state(eps)

@@ -74,7 +74,14 @@ from ._axisym import (
     traction_balance,
     volume_integral,
 )
-from ._threadrun import HISTORY, Collapse, SceneResidual, drive, pinch_text
+from ._threadrun import (
+    HISTORY,
+    Collapse,
+    SceneResidual,
+    check_run_options,
+    drive,
+    pinch_text,
+)
 
 MESH_COLUMNS = ("mesh_jacobian_min", "reference_jacobian_min", "mesh_skew_max")
 MIXED_HISTORY = HISTORY + MESH_COLUMNS
@@ -184,6 +191,11 @@ class MixedState(eqx.Module, strict=True):
     u_z: np.ndarray
     p: np.ndarray
     A: np.ndarray | None
+
+    @property
+    def z_surface(self) -> np.ndarray:
+        """The axial positions of the surface points, where ``h`` is the radius."""
+        return self.z[:, -1]
 
 
 def _fields(scene: MixedScene, u, eps):
@@ -480,6 +492,10 @@ def collapse_mixed(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int =
     ``assembly`` (``"chain"`` or ``"colouring"``) picks how the Jacobian is built, as for
     method I (:func:`Residual`)."""
     ensure_x64()
+    check_run_options(collapse_mixed, run_options, {
+        "method": "collapse_mixed is method II; method I is jaxvisco.collapse",
+        "polymer_field": "method II carries the map, not a polymer field (method I: "
+                         "jaxvisco.collapse)"})
     for name, v in (("dt", dt), ("t_end", t_end), ("h_break", h_break), ("atol", atol),
                     ("rtol", rtol), ("dt_max", dt_max), ("max_skew", max_skew)):
         if v is not None:
@@ -513,9 +529,10 @@ def collapse_mixed_fixed(material: AbstractMaterial, *, eps, n_xi: int, n_eta: i
                          dt: float, n_steps: int, newton: dict | None = None):
     """``n_steps`` method II steps of size ``dt`` from rest inside ``lax.scan`` with
     implicit-function derivatives: differentiable with respect to the material's parameters
-    and ``eps``. Returns ``(t, h)`` with ``h = r_n(xi, 1)`` of shape (n_steps + 1, n_xi), and
-    the Newton result codes. lam must stay concrete (build the material outside the traced
-    function and swap traced parameters in with ``eqx.tree_at``)."""
+    and ``eps``. Returns the 3-tuple ``(t, h, codes)``: ``h = r_n(xi, 1)`` of shape
+    (n_steps + 1, n_xi), and the Newton result codes of the steps. lam must stay concrete
+    (build the material outside the traced function and swap traced parameters in with
+    ``eqx.tree_at``)."""
     scene = MixedScene(material, n_xi=n_xi, n_eta=n_eta, eps=0.0)
     u0 = scene.initial_state(eps)
     ne = scene.grid.n_eta

@@ -120,8 +120,19 @@ class Collapse(eqx.Module, strict=True):
     output: dict | None = None
 
     def state(self, k: int | None = None):
-        """The final state, or snapshot ``k``, with named fields (the scene's ``state``)."""
+        """The final state, or snapshot ``k``, with named fields (the scene's ``state``:
+        ``h``, ``z_surface``, the velocity, pressure and polymer fields, the mesh)."""
         return self.scene.state(self.u if k is None else self.snapshots[k])
+
+    @property
+    def t(self) -> np.ndarray:
+        """The accepted times (``history["t"]``)."""
+        return self.history["t"]
+
+    @property
+    def h_min(self) -> np.ndarray:
+        """The thinnest radius at each accepted time (``history["h_min"]``)."""
+        return self.history["h_min"]
 
 
 class _Stop(Exception):
@@ -283,6 +294,52 @@ def _resumed(resume, record, shape, t_end, rtol, columns, output_columns):
             list(ck["snapshots"]), output)
 
 
+# the options of :func:`drive` a method passes through (``collapse(..., **run_options)``)
+RUN_OPTIONS = ("checkpoint_steps", "checkpoint_dt", "history_file", "steady_window",
+               "integrator", "energy_rtol", "max_steps", "handle_signals", "error_scale",
+               "output_dt", "quiet")
+
+# the step programs this process has compiled (or loaded): (residual, adaptive)
+_ANNOUNCED: set = set()
+
+
+def _announce(residual, scene, rtol) -> None:
+    """One line on stderr before a run compiles its step programs, the first time this
+    process meets the scene's structure (a second run with other parameter values or eps
+    reuses them); ``quiet=True`` leaves it out."""
+    key = (residual, rtol is None)
+    if key in _ANNOUNCED:
+        return
+    _ANNOUNCED.add(key)
+    where = ""
+    if scene is not None and hasattr(scene, "grid"):
+        where = (f" ({scene.grid.n_eta} x {scene.grid.n_xi}, {scene.block} unknowns per "
+                 f"column)")
+    print(f"jaxvisco: compiling the time step of this scene{where}; later runs of the same "
+          f"structure reuse it (quiet=True: no notice; "
+          f"jaxvisco.enable_compilation_cache() keeps it across processes)",
+          file=sys.stderr, flush=True)
+
+
+def check_run_options(fn, run_options: dict, hints: dict | None = None) -> None:
+    """A clear ``TypeError`` for a keyword that ``fn`` (a method's run function, whose own
+    keywords and :data:`RUN_OPTIONS` it takes) does not take: it names ``fn``, the nearest
+    option and, from ``hints``, where the keyword belongs instead; before anything compiles."""
+    import difflib
+    import inspect
+
+    own = [k for k, p in inspect.signature(fn).parameters.items()
+           if p.kind is p.KEYWORD_ONLY]
+    known = [*own, *RUN_OPTIONS]
+    for k in run_options:
+        if k in RUN_OPTIONS:
+            continue
+        near = difflib.get_close_matches(k, known, n=1, cutoff=0.6)
+        why = (hints or {}).get(k) or (f"did you mean {near[0]!r}?" if near else
+                                       "options: " + ", ".join(known))
+        raise TypeError(f"{fn.__name__}() got an unexpected keyword argument {k!r}: {why}")
+
+
 def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=HISTORY,
           dt: float, t_end: float, dt_min=None, dt_max=None, rtol=None, atol=None,
           h_break: float = 0.02, steady_speed: float = 1e-6, steady_window: float = 1.0,
@@ -290,7 +347,7 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
           reuse_factors: bool = True, checkpoint=None, checkpoint_every: float = 30.0,
           checkpoint_steps: int | None = None, checkpoint_dt: float | None = None,
           resume=None, history_file=None, max_steps: int = 100_000,
-          handle_signals: bool = False, progress=None, events=(), scene=None,
+          handle_signals: bool = False, progress=None, events=(), scene=None, quiet=False,
           material=None, integrator: dict | None = None, error_weight=None,
           error_scale: str = "deviation", output_dt: float | None = None,
           reference=None) -> Collapse:
@@ -306,7 +363,8 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
     differs; only ``t_end`` and the output options may change. ``integrator`` holds further
     options of :func:`jaxvisco.solver._bdf.integrate` (``hold``, ``newton_safety``,
     ``reuse_change``, ``grow``, ``shrink``: the step control's knobs, for studies of what
-    each buys). ``error_weight`` (the shape of a state) weights the unknowns in the
+    each buys). With ``quiet`` no line announces the first compilation of a scene's step.
+    ``error_weight`` (the shape of a state) weights the unknowns in the
     time-step error estimate (a method's algebraic unknowns get 0); ``error_scale`` (see
     :func:`jaxvisco.solver._bdf.integrate`) measures it against the deviation from the initial
     state by default, so that a small perturbation is followed to ``rtol`` of its own size.
@@ -498,6 +556,8 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
 
     floor = 0.0 if reference is None else float(np.max(np.abs(np.asarray(u_init) -
                                                               np.asarray(reference))))
+    if not quiet:
+        _announce(residual, scene, rtol)
     t_start = time.perf_counter()
     # chord Newton inside a step, starting from the last step's factors; no implicit-function
     # step (a run of the driver is not differentiated)

@@ -429,3 +429,78 @@ def test_per_experiment_parameters(tmp_path, capsys):
     assert "there are 2 data sets" in capsys.readouterr().err
     assert main(["fit", *data, "--model", "ucm", "--fit", "lam,lam@1"]) == 2
     assert "either shared" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------- help texts (issue 37)
+
+
+def _help(argv, capsys):
+    assert main([*argv, "--help"]) == 0
+    return capsys.readouterr().out
+
+
+def test_help_texts_show_defaults_and_no_markup(capsys):
+    """Every command's --help: no reStructuredText backticks, each option with a default
+    shows it, and the options a newcomer asks about have a description."""
+    from jaxvisco.cli._main import build_parser
+
+    parser = build_parser()
+    top = _help([], capsys)
+    assert "``" not in top and "COMMAND --help" in top
+    sub = next(a for a in parser._actions if a.dest == "command")
+    for name, p in sub.choices.items():
+        text = _help([name], capsys)
+        assert "``" not in text, name
+        assert p.description, name
+        for a in p._actions:
+            if a.help and a.default not in (None, False) and a.dest != "help":
+                flag = a.option_strings[-1] if a.option_strings else a.dest
+                assert f"(default: {a.default})" in " ".join(text.split()), (name, flag)
+    fit = " ".join(_help(["fit"], capsys).split())
+    assert "the optimiser" in fit and "most optimiser steps" in fit
+
+
+def test_version(capsys):
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"jaxvisco {jv.__version__}"
+
+
+def test_equilibrium_takes_the_rate_type_names_of_its_elastic_limits():
+    """The README's Python example uses jv.UCM(1, inf): --model ucm (or oldroyd-b) is the
+    neo-Hookean solid, lcm (oldroyd-a) the lower-convected one."""
+    from jaxvisco.cli._main import ENERGY_ALIASES, _elastic_material, build_parser
+
+    for alias, name in ENERGY_ALIASES.items():
+        args = build_parser().parse_args(["equilibrium", "--model", alias])
+        args.model = ENERGY_ALIASES[args.model]
+        ref = build_parser().parse_args(["equilibrium", "--model", name])
+        a, b = _elastic_material(args), _elastic_material(ref)
+        A = np.diag([2.0, 0.7, 1 / 1.4])
+        np.testing.assert_allclose(np.asarray(a.stress(A)), np.asarray(b.stress(A)),
+                                   rtol=1e-14)
+
+
+def test_flow_curve_over_decades_is_fitted_by_relative_errors(tmp_path, capsys):
+    """Carreau-Yasuda(10, 0.1, 1, 2, 0.5), 1% noise on the stress over rates 1e-2..1e3 (the
+    stress spans 0.1 to 400): the default weighting (auto: relative, the data span more than
+    a decade) recovers the five parameters within 3 standard errors (measured: within 1.1).
+    The RMS weighting fits the large stresses only: there ``a`` came out 3.2 +- 4.9, and the
+    report flags it (error above the value) instead of calling it determined."""
+    truth = jv.CarreauYasuda(10.0, 0.1, 1.0, 2.0, 0.5)
+    rates = np.geomspace(1e-2, 1e3, 30)
+    rng = np.random.default_rng(4)
+    sigma = np.asarray(rh.steady_shear(truth, rates).sigma_xy)
+    sigma = sigma * (1 + 0.01 * rng.standard_normal(rates.size))
+    data = tmp_path / "flow.csv"
+    _write_csv(data, ["rate", "sigma_xy"], np.column_stack([rates, sigma]))
+    argv = ["fit", "--data", f"{data}:steady-shear", "--model", "carreau-yasuda", "--fit",
+            "eta0,eta_inf,lam,a,n"]
+    s = _fit_json(tmp_path, argv, "auto.json", capsys)
+    assert s["weighting"] == "auto"
+    for name, value in dict(eta0=10.0, eta_inf=0.1, lam=1.0, a=2.0, n=0.5).items():
+        p = s["parameters"][name]
+        assert abs(p["value"] - value) < 3 * p["stderr"], (name, p)
+        assert not p["error_exceeds_value"]
+    rms = _fit_json(tmp_path, argv + ["--weighting", "rms"], "rms.json", capsys)
+    flagged = [n for n, p in rms["parameters"].items() if p["error_exceeds_value"]]
+    assert flagged == ["a"]

@@ -98,8 +98,8 @@ def test_bad_fits_raise():
     m = jv.OldroydB(1.0, 1.0)
     with pytest.raises(KeyError, match="no parameter"):
         jv.fit(m, exp, ["alpha"])
-    with pytest.raises(ValueError, match="inside its bounds"):
-        jv.fit(m, exp, ["eta_s"])  # eta_s = 0 sits on its lower bound
+    with pytest.raises(ValueError, match=r"not inside its bounds > 0.5: start the model"):
+        jv.fit(m, exp, ["eta_s"], bounds={"eta_s": (0.5, None)})  # eta_s = 0 is outside
     with pytest.raises(ValueError, match="cannot determine"):
         jv.fit(m, jv.Experiment("saos", [1.0], {"g_loss": [1.0]}), ["G", "lam"])
     with pytest.raises(ValueError, match="method"):
@@ -159,3 +159,23 @@ def test_per_experiment_parameters_of_a_temperature_series():
         jv.fit(jv.OldroydB(1.0, 1.0), exps, ["lam@3"])
     with pytest.raises(ValueError, match="both shared and per experiment"):
         jv.fit(jv.OldroydB(1.0, 1.0), exps, ["lam", "lam@1"])
+
+
+def test_a_start_on_its_bound_moves_inside():
+    """``jv.fit(jv.UCM(1, 1), exp, ["G", "lam", "eta_s"])``: eta_s = 0 sits on its default
+    bound, where the log transform is -inf; the start moves to 1e-3 (with a warning) and the
+    noise-free SAOS of Oldroyd-B(3, 0.4, eta_s = 0.05) is fitted to the optimiser's
+    tolerance (closed-form SAOS, no ODE)."""
+    truth = jv.OldroydB(3.0, 0.4, eta_s=0.05)
+    w = np.geomspace(0.1, 100, 20)
+    r = rh.saos(truth, w)
+    exp = jv.Experiment("saos", w, {"g_storage": r.g_storage, "g_loss": r.g_loss})
+    with pytest.warns(UserWarning, match="eta_s = 0 lies on its bound; starting at 0.001"):
+        res = jv.fit(jv.UCM(1.0, 1.0), exp, ["G", "lam", "eta_s"])
+    assert bool(res.converged)
+    for name, value in dict(G=3.0, lam=0.4, eta_s=0.05).items():
+        assert res.values[name] == pytest.approx(value, rel=1e-6)
+        assert type(res.values[name]) is float
+    # the summary names every parameter with its value, as the command line's table does
+    text = str(res)
+    assert "converged" in text and all(n in text for n in ("G", "lam", "eta_s"))

@@ -4,6 +4,7 @@ compile reuse. Small grids; the paper's resolutions are in benchmarks/eulerian.p
 
 import json
 
+import jax
 import numpy as np
 import pytest
 from helpers import compilations, linear_growth_rate
@@ -42,6 +43,22 @@ def test_bad_input_is_rejected_before_compiling():
         eu.collapse(jv.Newtonian(0.79), dt=-0.1)
     with pytest.raises(ValueError, match="eta_s"):
         jv.Newtonian(-0.1)
+
+
+@pytest.mark.parametrize("fn, kw, says", [
+    (jv.collapse, {"nxi": 21}, "collapse() got an unexpected keyword argument 'nxi': did you "
+                               "mean 'n_xi'?"),
+    (jv.collapse, {"method": "mixed"}, "method II is jaxvisco.collapse_mixed"),
+    (jv.collapse_mixed, {"polymer_field": "labels"}, "method II carries the map"),
+    (jv.collapse_mixed, {"t_ned": 5.0}, "collapse_mixed() got an unexpected keyword argument "
+                                        "'t_ned': did you mean 't_end'?"),
+])
+def test_a_wrong_keyword_names_the_function_and_the_nearest_option(fn, kw, says):
+    """Not ``drive() got an unexpected keyword argument``: the function the user called, and
+    the option they probably meant (before anything compiles)."""
+    with pytest.raises(TypeError) as e:
+        fn(jv.OldroydB(0.1, float("inf"), 0.79), **kw)
+    assert says in str(e.value)
 
 
 def test_newtonian_growth_rate_matches_linear_theory():
@@ -351,6 +368,11 @@ def test_run_state_has_named_fields():
     A = np.asarray(eu.tensor(st.A))
     assert np.max(np.abs(np.linalg.det(A) - 1)) < 1e-3
     assert run.state(0).u_r.shape == (21, 7) and np.all(run.state(0).u_r == 0)
+    # the names a user reaches for first
+    np.testing.assert_array_equal(run.t, run.history["t"])
+    np.testing.assert_array_equal(run.h_min, run.history["h_min"])
+    assert run.h_min[-1] == np.min(st.h)
+    np.testing.assert_array_equal(st.z_surface, st.z[:, -1])
 
 
 @pytest.mark.slow
@@ -366,3 +388,33 @@ def test_accelerator_factorization_runs_the_thread_to_the_same_states(monkeypatc
     part = eu.collapse(mat, **kw)
     assert scan.status == part.status == "completed"
     assert np.max(np.abs(scan.u - part.u)) < 1e-9
+
+
+def test_a_first_compilation_is_announced_once(monkeypatch, capsys):
+    """A run from Python says, once per scene structure and process, that it compiles (the
+    CLI says so itself); ``quiet=True`` says nothing."""
+    from jaxvisco.thread import _threadrun
+
+    monkeypatch.setattr(_threadrun, "_ANNOUNCED", set())
+    kw = dict(eps=0.05, n_xi=21, n_eta=7, dt=0.5, t_end=1.0)
+    mat = jv.OldroydB(0.1, float("inf"), 0.79)
+    eu.collapse(mat, **kw)
+    first = capsys.readouterr().err
+    assert first.count("jaxvisco: compiling the time step of this scene (7 x 21") == 1
+    eu.collapse(jv.OldroydB(0.3, float("inf"), 0.5), **kw)  # other values: the same programs
+    assert "compiling" not in capsys.readouterr().err
+    monkeypatch.setattr(_threadrun, "_ANNOUNCED", set())
+    eu.collapse(mat, quiet=True, **kw)
+    assert "compiling" not in capsys.readouterr().err
+
+
+def test_enable_compilation_cache_points_jax_at_the_folder(tmp_path):
+    names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+             "jax_persistent_cache_min_entry_size_bytes")
+    previous = {n: getattr(jax.config, n) for n in names}  # the suite's own cache settings
+    try:
+        assert jv.enable_compilation_cache(tmp_path / "cc") == str(tmp_path / "cc")
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "cc")
+    finally:
+        for n, v in previous.items():
+            jax.config.update(n, v)
