@@ -303,15 +303,25 @@ class Stepper(eqx.Module, strict=True):
                    fac_coef=float(get("fac_coef")), fac_at=at)
 
 
+def interpolate(times, states, t):
+    """The state at ``t`` on the Lagrange polynomial through ``states`` at ``times`` (host
+    numpy): through the last three accepted states, BDF2's interpolant (the run's output
+    rows) and, beyond the last, its predictor."""
+    times = np.asarray(times, float)
+    out = 0.0
+    for i in range(len(times)):
+        c = np.prod([(t - times[m]) / (times[i] - times[m]) for m in range(len(times))
+                     if m != i])
+        out = out + c * np.asarray(states[i])
+    return out
+
+
 def _predictor(ts, us, t1, w, first):
     """The state at ``t1`` extrapolated from the accepted ``us`` at ``ts``: quadratic through
     the last three (the Newton guess, and the Milne predictor of the error estimate, O(dt^3)
     like BDF2), linear (step ratio ``w``) through the last two, constant on the first step."""
     if len(ts) >= 3:
-        tq = np.array(ts[-3:])
-        lag = [np.prod([(t1 - tq[m]) / (tq[i] - tq[m]) for m in range(3) if m != i])
-               for i in range(3)]
-        return sum(c * us[-3 + i] for i, c in enumerate(lag))
+        return interpolate(ts[-3:], us[-3:], t1)
     return us[-1] if first else us[-1] + w * (us[-1] - us[-2])
 
 

@@ -37,18 +37,6 @@ HISTORY = ("t", "h_min", "h_neck", "h_bulge", "volume", "kinetic", "elastic", "s
 SOLVER_COLUMNS = ("newton_iterations", "factorizations", "dt")
 
 
-def interpolate(times, states, t):
-    """The state at ``t`` on the polynomial through the (up to three) accepted ``states`` at
-    ``times``: BDF2's interpolant (quadratic; linear after the first step)."""
-    times = np.asarray(times, float)
-    out = 0.0
-    for i in range(len(times)):
-        c = np.prod([(t - times[m]) / (times[i] - times[m]) for m in range(len(times))
-                     if m != i])
-        out = out + c * np.asarray(states[i])
-    return out
-
-
 def _old_stepper(ck, rtol) -> "_bdf.Stepper | None":
     """The step controller's state from a checkpoint written before it was saved whole (the
     last two states and steps only): no held factors, so the resumed run refactors first."""
@@ -465,7 +453,8 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
         k = math.floor(t_from / output_dt * (1 + 1e-12)) + 1
         while k * output_dt <= t_to * (1 + 1e-12):
             tk = k * output_dt
-            dg = diagnostics(jnp.asarray(interpolate(stepper.times, stepper.states, tk)), args)
+            dg = diagnostics(jnp.asarray(_bdf.interpolate(stepper.times, stepper.states, tk)),
+                             args)
             for c in output_columns:
                 output[c].append(tk if c == "t" else float(dg[c]))
             k += 1

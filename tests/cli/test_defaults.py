@@ -73,7 +73,7 @@ def test_output_rows_are_the_bdf2_interpolant():
     f = lambda t: c[0] + c[1] * t + c[2] * t**2  # noqa: E731
     states = np.stack([f(t) for t in times])
     for t in (times[1] + 0.3 * (times[2] - times[1]), times[2] + 0.2):
-        np.testing.assert_allclose(_threadrun.interpolate(times, states, t), f(t),
+        np.testing.assert_allclose(_bdf.interpolate(times, states, t), f(t),
                                    rtol=0, atol=1e-13)
     on = jv.collapse(jv.OldroydB(0.1, float("inf"), 0.79), eps=0.05, n_xi=21, n_eta=7,
                      t_end=1.0, rtol=None, dt=0.5, output_dt=0.5)  # robustness' SHORT run
