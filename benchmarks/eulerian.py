@@ -60,11 +60,11 @@ def fig3():
 def per_step(material, n_xi, n_eta, dt, n_steps):
     t0 = time.perf_counter()
     run = eu.collapse(material, eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, dt=dt,
-                      t_end=dt * n_steps)
+                      t_end=dt * n_steps, rtol=None)
     wall = time.perf_counter() - t0
     stamps = []
     t0 = time.perf_counter()
-    run2 = eu.collapse(material, eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, dt=dt,
+    run2 = eu.collapse(material, eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, dt=dt, rtol=None,
                        t_end=dt * n_steps, progress=lambda *a: stamps.append(time.perf_counter()))
     wall2 = time.perf_counter() - t0
     steps = len(run2.history["t"]) - 1
@@ -143,7 +143,7 @@ ADAPTIVE_STAGES = (
 def _steady_run(n_xi, n_eta, **kw):
     """The Fig. 3 scene as the CLI runs it (to steady at 1e-5 or t = 1000), twice in this
     process: the second run's wall time is the stepping alone (compiled code cached)."""
-    kw = {"t_end": 1000.0, "steady_speed": 1e-5, "dt": 0.05, **kw}
+    kw = {"t_end": 1000.0, "steady_speed": 1e-5, "dt": 0.05, "rtol": None, **kw}
     walls = []
     for _ in range(2):
         t0 = time.perf_counter()
@@ -200,7 +200,8 @@ def adaptive(n_xi=201, n_eta=9, rtols=(1e-4, 1e-5)):
     0.025 (Richardson, second order; their own difference 1e-5 says how well)."""
     refs = {}
     for dt in (0.05, 0.025):
-        run = eu.collapse(fig3(), eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, dt=dt, t_end=60.0)
+        run = eu.collapse(fig3(), eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, dt=dt, t_end=60.0,
+                          rtol=None)
         refs[dt] = _h_at(run, [60.0])[0]
     h0 = refs[0.025] + (refs[0.025] - refs[0.05]) / 3
     rows = []
@@ -304,7 +305,7 @@ def main():
             jax.clear_caches()
             t0 = time.perf_counter()
             run = eu.collapse(fig3(), eps=FIG3["eps"], n_xi=nx, n_eta=ne, dt=float(dt),
-                              t_end=args.t_end, steady_speed=1e-6)
+                              t_end=args.t_end, steady_speed=1e-6, rtol=None)
             wall = time.perf_counter() - t0
             runs.append((item, run, wall))
             print(f"scene {item:>12}: {run.status} ({run.message}), h_min final "
@@ -382,7 +383,8 @@ def convergence(times=(16.0, 22.0), which=("xi", "eta", "dt")):
         rows = []
         for ne, nx, dt in ladder:
             t0 = time.perf_counter()
-            run = eu.collapse(fig3(), eps=FIG3["eps"], n_xi=nx, n_eta=ne, dt=dt, t_end=t_end)
+            run = eu.collapse(fig3(), eps=FIG3["eps"], n_xi=nx, n_eta=ne, dt=dt, t_end=t_end,
+                              rtol=None)
             wall = time.perf_counter() - t0
             rows.append({"grid": f"{ne}x{nx}", "dt": dt, "h_min": _h_at(run, times),
                          "wall_s": wall, "status": run.status})
@@ -413,6 +415,7 @@ def _summary(run, wall):
 
 def _run(material, **kw):
     t0 = time.perf_counter()
+    kw.setdefault("rtol", None)  # fixed steps unless a case asks for adaptive ones
     run = eu.collapse(material, eps=kw.pop("eps", FIG3["eps"]), **kw)
     return run, _summary(run, time.perf_counter() - t0)
 

@@ -92,7 +92,7 @@ def eigen_case(n_xi, n_eta, field, t_rest, dt=0.1):
     mat = fig3()
     t0 = time.perf_counter()
     run = eu.collapse(mat, eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, dt=dt, t_end=t_rest,
-                      steady_speed=1e-30, polymer_field=field)
+                      steady_speed=1e-30, polymer_field=field, rtol=None)
     wall = time.perf_counter() - t0
     u = np.asarray(run.u).copy()
     ne = n_eta
@@ -126,7 +126,8 @@ def long_case(n_xi, n_eta, dt=0.1, t_end=1000.0):
     mat = fig3()
     t0 = time.perf_counter()
     run = eu.collapse(mat, eps=FIG3["eps"], n_xi=n_xi, n_eta=n_eta, dt=dt, t_end=t_end,
-                      steady_speed=1e-30, polymer_field="labels", snapshot_every=10**9)
+                      steady_speed=1e-30, polymer_field="labels", snapshot_every=10**9,
+                      rtol=None)
     wall = time.perf_counter() - t0
     H = run.history
     t, v, h = H["t"], H["max_speed"], H["h_min"]

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..thread._defaults import EQUILIBRIUM, EULERIAN, MATERIAL, MIXED
 from ._fit import MODELS
 from ._util import CLIError, _probe, _write_json
 
@@ -268,10 +269,11 @@ FLAG = {"G": "--G", "lam": "--lam", "a": "--a", "L": "--L", "alpha": "--alpha", 
         "method": "--method", "model": "--model", "max_steps": "--max-steps",
         "energy_rtol": "--energy-rtol", "max_memory": "--max-memory",
         "output_dt": "--output-dt", "modes": "--modes"}
-# Method II keeps fixed steps by default (those of before: dt 0.1 to t = 60). Its adaptive
-# steps (the error estimate on positions only, MixedScene.error_weight) are measured on the
-# Fig. 3 scene alone (94 steps to t = 60, h_min 2e-6 from fixed steps): opt-in for now.
-METHOD_DEFAULTS = {"mixed": {"rtol": None, "dt": 0.1, "t_end": 60.0}}
+# the library's names of the defaults (jaxvisco.thread._defaults) -> this parser's
+ARG_NAMES = {"n_xi": "nxi", "n_eta": "neta"}
+# where method II's defaults differ from method I's (applied to what the user did not give)
+METHOD_DEFAULTS = {"mixed": {ARG_NAMES.get(k, k): v for k, v in MIXED.items()
+                             if EULERIAN[k] != v}}
 # what a resumed run may change: when it stops and how it saves
 RESUME_MAY_CHANGE = ("t_end", "max_steps", "checkpoint_every", "checkpoint_steps",
                      "checkpoint_dt", "max_memory", "cache_dir", "no_compile_cache")
@@ -671,10 +673,11 @@ def _add_equilibrium(command) -> None:
                    help="Mooney-Rivlin C2 (C1 = 0.5 - C2: unit small-strain modulus)")
     e.add_argument("--L", type=_real(lower=math.sqrt(3), lower_open=True), default=10.0,
                    help="Gent extensibility (L^2 > 3)")
-    e.add_argument("--eps", type=real, default=0.05, help="perturbation amplitude")
-    e.add_argument("--nxi", type=count(5), default=301, help="xi points")
-    e.add_argument("--neta", type=count(3), default=11, help="Chebyshev eta points")
-    e.add_argument("--G-start", type=positive, default=100.0,
+    e.add_argument("--eps", type=real, default=EQUILIBRIUM["eps"], help="perturbation amplitude")
+    e.add_argument("--nxi", type=count(5), default=EQUILIBRIUM["n_xi"], help="xi points")
+    e.add_argument("--neta", type=count(3), default=EQUILIBRIUM["n_eta"],
+                   help="Chebyshev eta points")
+    e.add_argument("--G-start", type=positive, default=EQUILIBRIUM["G_start"],
                    help="stiff start of continuation")
     e.add_argument("--out", default="results/equilibrium", help="output folder")
     e.add_argument("--overwrite", **OVERWRITE)
@@ -688,13 +691,13 @@ def _add_collapse(command) -> None:
                    help="eulerian: method I (any model, finite lam); mixed: method II, the "
                         "Lagrangian map (lam = inf or newtonian; works at --Oh 0)")
     c.add_argument("--model", default="oldroyd-b", choices=THREAD_MODELS)
-    c.add_argument("--G", type=positive, default=0.0119, help="modulus mu R0/gamma")
+    c.add_argument("--G", type=positive, default=MATERIAL["G"], help="modulus mu R0/gamma")
     c.add_argument("--modes", metavar="G:LAM,...",
                    help="a spectrum of upper-convected modes, each G:lam (lam may be inf), "
                         "with --model oldroyd-b in place of --G and --lam")
-    c.add_argument("--Oh", type=_real(lower=0.0), default=0.79,
+    c.add_argument("--Oh", type=_real(lower=0.0), default=MATERIAL["Oh"],
                    help="solvent Ohnesorge number")
-    c.add_argument("--lam", type=_lam, default="inf",
+    c.add_argument("--lam", type=_lam, default=MATERIAL["lam"],
                    help="relaxation time (inf: the elastic limit)")
     c.add_argument("--a", type=_real(lower=-1.0, upper=1.0), default=1.0,
                    help="Johnson-Segalman slip, -1 <= a <= 1")
@@ -713,17 +716,18 @@ def _add_collapse(command) -> None:
     c.add_argument("--delta", type=real, default=-0.5, help="Rolie-Poly CCR exponent")
     c.add_argument("--C2", type=_real(lower=0.0), default=0.1,
                    help="Mooney-Rivlin C2 in units of --G (C1 = G (1/2 - C2))")
-    c.add_argument("--eps", type=real, default=0.05, help="perturbation amplitude")
-    c.add_argument("--nxi", type=count(5), default=201,
+    c.add_argument("--eps", type=real, default=EULERIAN["eps"], help="perturbation amplitude")
+    c.add_argument("--nxi", type=count(5), default=EULERIAN["n_xi"],
                    help="xi points (axial), on the half period from neck to bulge")
-    c.add_argument("--neta", type=count(3), default=9, help="Chebyshev eta points")
-    c.add_argument("--dt", type=positive, default=0.05,
+    c.add_argument("--neta", type=count(3), default=EULERIAN["n_eta"],
+                   help="Chebyshev eta points")
+    c.add_argument("--dt", type=positive, default=EULERIAN["dt"],
                    help="the first step, or with --rtol off every step")
-    c.add_argument("--t-end", type=positive, default=1000.0,
+    c.add_argument("--t-end", type=positive, default=EULERIAN["t_end"],
                    help="end time; the run stops earlier when steady (--steady-speed)")
-    c.add_argument("--max-steps", type=count(1), default=100_000,
+    c.add_argument("--max-steps", type=count(1), default=EULERIAN["max_steps"],
                    help="most accepted steps; a run that cannot reach --t-end is refused")
-    c.add_argument("--rtol", type=_rtol, default=1e-4,
+    c.add_argument("--rtol", type=_rtol, default=EULERIAN["rtol"],
                    help="adaptive steps: the local error relative to the largest change "
                         "of each field since the start, --dt the first step; off: fixed "
                         "steps (the default of --method mixed, with --dt 0.1 --t-end 60)")
@@ -732,15 +736,16 @@ def _add_collapse(command) -> None:
                         "time, from BDF2's interpolant (the steps are not forced onto it)")
     c.add_argument("--dt-max", type=positive, default=None,
                    help="largest step with --rtol (none given: 10)")
-    c.add_argument("--steady-speed", type=positive, default=1e-5,
+    c.add_argument("--steady-speed", type=positive, default=EULERIAN["steady_speed"],
                    help="status steady once the largest speed stays below this ...")
-    c.add_argument("--steady-window", type=_real(lower=0.0), default=1.0,
+    c.add_argument("--steady-window", type=_real(lower=0.0), default=EULERIAN["steady_window"],
                    help="... for this long (time units)")
-    c.add_argument("--energy-rtol", type=positive, default=1e-3,
+    c.add_argument("--energy-rtol", type=positive, default=EULERIAN["energy_rtol"],
                    help="stop as unstable when the free energy rises faster than this "
                         "fraction of E(0) per unit time")
-    c.add_argument("--h-break", type=positive, default=0.02, help="breakup threshold on h_min")
-    c.add_argument("--checkpoint-every", type=positive, default=30.0,
+    c.add_argument("--h-break", type=positive, default=EULERIAN["h_break"],
+                   help="breakup threshold on h_min")
+    c.add_argument("--checkpoint-every", type=positive, default=EULERIAN["checkpoint_every"],
                    help="seconds of wall time between checkpoints (also at the start, on "
                         "Ctrl-C and at the end)")
     c.add_argument("--checkpoint-steps", type=count(1), default=None,

@@ -65,6 +65,7 @@ from ._axisym import (
     surface_frame,
     traction_balance,
 )
+from ._defaults import EQUILIBRIUM as _D
 
 
 def _split(u, ne):
@@ -459,8 +460,9 @@ class Continuation(eqx.Module, strict=True):
 def elastic_equilibrium(G: float | Sequence[float], *,
                         material: AbstractMaterial | None = None,
                         energy: AbstractEnergy | None = None,
-                        eps: float = 0.05, n_xi: int = 301, n_eta: int = 11,
-                        G_start: float = 100.0, first_step: float = 0.5,
+                        eps: float = _D["eps"], n_xi: int = _D["n_xi"],
+                        n_eta: int = _D["n_eta"], G_start: float = _D["G_start"],
+                        first_step: float = 0.5,
                         max_step: float = 1.5, min_step: float = 1e-3, easy_iterations: int = 5,
                         max_change: float = 0.05,
                         rtol: float = 1e-10, atol: float = 1e-12, ftol: float = 1e-9,

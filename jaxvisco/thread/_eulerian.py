@@ -55,6 +55,7 @@ from ._axisym import (
     traction_balance,
     volume_integral,
 )
+from ._defaults import EULERIAN as _D
 from ._threadrun import (
     HISTORY,
     Collapse,
@@ -545,22 +546,30 @@ def _diagnostics(scene: Scene, u, material) -> dict:
     return diagnostics(scene, u, material)
 
 
-def collapse(material: AbstractMaterial | MultiMode, *, eps: float = 0.05, n_xi: int = 301,
-             n_eta: int = 11, dt: float = 0.05, t_end: float = 200.0,
-             dt_min: float | None = None, dt_max: float | None = None,
-             rtol: float | None = None, atol: float | None = None, h_break: float = 0.02,
-             steady_speed: float = 1e-6, snapshot_every: int = 50, newton: dict | None = None,
-             reuse_factors: bool = True, checkpoint=None, checkpoint_every: float = 30.0,
-             resume=None, progress=None, polymer_field: str = "auto",
+def collapse(material: AbstractMaterial | MultiMode, *, eps: float = _D["eps"],
+             n_xi: int = _D["n_xi"], n_eta: int = _D["n_eta"], dt: float = _D["dt"],
+             t_end: float = _D["t_end"], dt_min: float | None = None,
+             dt_max: float | None = None, rtol: float | None = _D["rtol"],
+             atol: float | None = None, h_break: float = _D["h_break"],
+             steady_speed: float = _D["steady_speed"],
+             snapshot_every: int = _D["snapshot_every"], newton: dict | None = None,
+             reuse_factors: bool = True, checkpoint=None,
+             checkpoint_every: float = _D["checkpoint_every"], resume=None,
+             progress=None, polymer_field: str = "auto",
              assembly: str = "chain", **run_options) -> Collapse:
     """Run the thread scene from rest (eq. h0) with ``material`` (``eta_s`` is Oh; a
     :class:`jaxvisco.MultiMode` carries one conformation tensor per mode, whose stresses add).
 
-    BDF2 with step ``dt`` (halved on Newton failure down to ``dt_min``, grown back after).
-    With ``rtol`` the step follows the local error estimate instead (Milne device, RMS of the
-    components weighted by ``atol + rtol D``, ``D`` the largest change of that state column
-    since the start, at least the initial perturbation: ``error_scale="deviation"``, so that
-    an eps = 1e-4 thread grows at its linear rate to 1e-4 rather than to 1%; ``"state"``
+    The defaults are those of ``jaxvisco collapse`` (:mod:`jaxvisco.thread._defaults`): the
+    9 x 201 grid, adaptive steps at ``rtol = 1e-4`` from ``dt = 0.05``, until the thread rests
+    (``steady_speed = 1e-5``) or ``t_end = 1000``.
+
+    BDF2 with step ``dt`` when ``rtol=None`` (halved on Newton failure down to ``dt_min``,
+    grown back after). With ``rtol`` the step follows the local error estimate (Milne device,
+    RMS of the components weighted by ``atol + rtol D``, ``D`` the largest change of that
+    state column since the start, at least the initial perturbation:
+    ``error_scale="deviation"``, so that an eps = 1e-4 thread grows at its linear rate to
+    1e-4 rather than to 1%; ``"state"``
     weighs by ``atol + rtol |u|`` as before, ``atol`` then 1e-6 by default). ``dt`` is then
     the first step and ``dt_max`` the largest, default 10; the step is held unless a change
     is worth a refactorization, and Newton's tolerance follows the error tolerance (see

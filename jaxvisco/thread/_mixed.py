@@ -74,6 +74,7 @@ from ._axisym import (
     traction_balance,
     volume_integral,
 )
+from ._defaults import MIXED as _D
 from ._threadrun import (
     HISTORY,
     Collapse,
@@ -474,21 +475,24 @@ def _diagnosis(scene: MixedScene, u, hist) -> str:
 # --------------------------------------------------------------------------- runs
 
 
-def collapse_mixed(material: AbstractMaterial, *, eps: float = 0.05, n_xi: int = 301,
-                   n_eta: int = 11, dt: float = 0.01, t_end: float = 200.0,
-                   dt_min: float | None = None, dt_max: float | None = None,
-                   rtol: float | None = None, atol: float | None = None, h_break: float = 0.02,
-                   steady_speed: float = 1e-6, max_skew: float = 50.0,
-                   snapshot_every: int = 50, newton: dict | None = None,
+def collapse_mixed(material: AbstractMaterial, *, eps: float = _D["eps"],
+                   n_xi: int = _D["n_xi"], n_eta: int = _D["n_eta"], dt: float = _D["dt"],
+                   t_end: float = _D["t_end"], dt_min: float | None = None,
+                   dt_max: float | None = None, rtol: float | None = _D["rtol"],
+                   atol: float | None = None, h_break: float = _D["h_break"],
+                   steady_speed: float = _D["steady_speed"], max_skew: float = 50.0,
+                   snapshot_every: int = _D["snapshot_every"], newton: dict | None = None,
                    reuse_factors: bool = True, checkpoint=None,
-                   checkpoint_every: float = 30.0, resume=None,
+                   checkpoint_every: float = _D["checkpoint_every"], resume=None,
                    progress=None, assembly: str = "chain", **run_options) -> Collapse:
     """Run the thread scene from rest (eq. h0) with method II (see the module docstring):
     the same options, outputs and statuses as :func:`jaxvisco.collapse` (method I), and the
     status ``singular-map`` when the mapping of eq. mapping1 can no longer represent the
     shape: the current mesh folds (``r_eta <= 0``), the reference map stops being monotone
     (``dR_n/deta <= 0``) or the eta lines tilt beyond ``max_skew`` (``|r_xi|/r_eta``).
-    Every accepted step is kept. The default ``dt = 0.01`` is the paper's (Fig. 8).
+    Every accepted step is kept. The defaults are those of ``jaxvisco collapse --method
+    mixed`` (:mod:`jaxvisco.thread._defaults`): 9 x 201, fixed steps of 0.1 to ``t_end = 60``
+    (the paper's Fig. 8 used 0.01).
     ``assembly`` (``"chain"`` or ``"colouring"``) picks how the Jacobian is built, as for
     method I (:func:`Residual`)."""
     ensure_x64()

@@ -29,6 +29,7 @@ import numpy as np
 from .._status import RunStatus
 from .._validate import check
 from ..solver import _bdf
+from ._defaults import DRIVE
 
 HISTORY = ("t", "h_min", "h_neck", "h_bulge", "volume", "kinetic", "elastic", "surface",
            "viscous_dissipation", "polymer_dissipation", "max_speed", "newton_iterations",
@@ -330,11 +331,13 @@ def check_run_options(fn, run_options: dict, hints: dict | None = None) -> None:
 
 def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=HISTORY,
           dt: float, t_end: float, dt_min=None, dt_max=None, rtol=None, atol=None,
-          h_break: float = 0.02, steady_speed: float = 1e-6, steady_window: float = 1.0,
-          energy_rtol: float | None = 1e-3, snapshot_every: int = 50, newton=None,
-          reuse_factors: bool = True, checkpoint=None, checkpoint_every: float = 30.0,
-          checkpoint_steps: int | None = None, checkpoint_dt: float | None = None,
-          resume=None, history_file=None, max_steps: int = 100_000,
+          h_break: float = 0.02, steady_speed: float = 1e-5,
+          steady_window: float = DRIVE["steady_window"],
+          energy_rtol: float | None = DRIVE["energy_rtol"], snapshot_every: int = 50,
+          newton=None, reuse_factors: bool = True, checkpoint=None,
+          checkpoint_every: float = 30.0, checkpoint_steps: int | None = None,
+          checkpoint_dt: float | None = None, resume=None, history_file=None,
+          max_steps: int = DRIVE["max_steps"],
           handle_signals: bool = False, progress=None, events=(), scene=None, quiet=False,
           material=None, integrator: dict | None = None, error_weight=None,
           error_scale: str = "deviation", output_dt: float | None = None,

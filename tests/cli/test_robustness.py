@@ -185,7 +185,7 @@ def test_resume_refuses_another_run_and_takes_only_allowed_changes(tmp_path, cap
 
 def test_api_resume_checks_the_record(tmp_path):
     ck = tmp_path / "ck.npz"
-    kw = dict(eps=0.05, n_xi=21, n_eta=7, dt=0.5, checkpoint=ck)
+    kw = dict(eps=0.05, n_xi=21, n_eta=7, dt=0.5, checkpoint=ck, rtol=None)
     jv.collapse(jv.OldroydB(0.1, float("inf"), 0.79), t_end=1.0, **kw)
     with pytest.raises(ValueError, match="material.eta_s was 0.79, now 0.5"):
         jv.collapse(jv.OldroydB(0.1, float("inf"), 0.5), t_end=2.0, resume=ck, **kw)
@@ -296,7 +296,7 @@ def test_the_first_checkpoint_is_written_before_the_first_step(tmp_path):
             seen.append(float(_threadrun.read_checkpoint(ck)["t"]))
 
     jv.collapse(jv.OldroydB(0.1, float("inf"), 0.79), n_xi=21, n_eta=7, dt=0.5, t_end=1.0,
-                checkpoint=ck, checkpoint_every=1000.0, progress=progress)
+                rtol=None, checkpoint=ck, checkpoint_every=1000.0, progress=progress)
     assert seen == [0.0]
 
 
@@ -308,7 +308,7 @@ def test_invalid_api_options_fail_before_compiling():
     for bad, match in (({"snapshot_every": 0}, "snapshot_every"),
                        ({"checkpoint_every": float("nan")}, "checkpoint_every"),
                        ({"max_steps": 0}, "max_steps"),
-                       ({"dt": 1e-6, "t_end": 1.0}, "max_steps = 100000")):
+                       ({"dt": 1e-6, "t_end": 1.0, "rtol": None}, "max_steps = 100000")):
         t0 = time.perf_counter()
         with pytest.raises(ValueError, match=match):
             jv.collapse(mat, n_xi=21, n_eta=7, **{"t_end": 1.0, **bad})
@@ -448,7 +448,8 @@ def test_steady_needs_the_speed_to_stay_low_over_a_window():
     """A stiff thread (G = 1e3) rings: its speed dips below the threshold and rises again.
     steady is declared only after a whole window below it."""
     run = jv.collapse(jv.OldroydB(1e3, float("inf"), 0.79), eps=0.05, n_xi=21, n_eta=7,
-                      dt=0.05, t_end=40.0, steady_speed=1e-6, steady_window=1.0)
+                      dt=0.05, t_end=40.0, steady_speed=1e-6, steady_window=1.0,
+                      rtol=None)
     assert run.status == "steady", run.message
     t, v = run.history["t"], run.history["max_speed"]
     # the first dip below the threshold (measured t = 1.4, speed 7e-8) rings on above it
@@ -466,7 +467,7 @@ def test_failed_run_keeps_only_states_that_passed_the_energy_test():
     than 1e-3 E(0) per unit time (measured: t = 11.8, kinetic energy 3.2), and every kept
     state has a non-increasing energy to that tolerance."""
     run = jv.collapse(jv.OldroydB(0.0119, float("inf"), 1e-3), eps=0.05, n_xi=21, n_eta=7,
-                      dt=0.1, t_end=40.0)
+                      dt=0.1, t_end=40.0, rtol=None)
     assert run.status == "failed" and "free energy rose" in run.message, run.message
     H = run.history
     E = H["kinetic"] + H["elastic"] + H["surface"]

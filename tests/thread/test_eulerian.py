@@ -64,7 +64,8 @@ def test_a_wrong_keyword_names_the_function_and_the_nearest_option(fn, kw, says)
 def test_newtonian_growth_rate_matches_linear_theory():
     """Section 3 of the design brief: omega = 0.1291 at k = 0.5, Oh = 0.79. The neck
     amplitude 1 - h(0, t) grows as exp(omega t) once the decaying mode has died out."""
-    run = eu.collapse(jv.Newtonian(0.79), eps=1e-4, n_xi=41, n_eta=9, dt=0.2, t_end=30.0)
+    run = eu.collapse(jv.Newtonian(0.79), eps=1e-4, n_xi=41, n_eta=9, dt=0.2, t_end=30.0,
+                      rtol=None)
     assert run.status == "completed"
     H = run.history
     t, a = H["t"], 1 - H["h_neck"]
@@ -81,7 +82,7 @@ def test_newtonian_growth_rate_matches_linear_theory():
 def elastic_run():
     mat = jv.OldroydB(0.2, float("inf"), 0.79)
     return mat, eu.collapse(mat, eps=0.05, n_xi=41, n_eta=9, dt=0.5, t_end=150.0,
-                            steady_speed=1e-7)
+                            steady_speed=1e-7, rtol=None)
 
 
 @pytest.mark.slow
@@ -121,7 +122,7 @@ def test_energy_budget_residual_falls_as_dt_squared():
     mat = jv.OldroydB(0.2, float("inf"), 0.79)
     res = []
     for dt in (0.4, 0.2, 0.1):
-        H = eu.collapse(mat, eps=0.2, n_xi=21, n_eta=7, dt=dt, t_end=4.0).history
+        H = eu.collapse(mat, eps=0.2, n_xi=21, n_eta=7, dt=dt, t_end=4.0, rtol=None).history
         E = H["kinetic"] + H["elastic"] + H["surface"]
         D = H["viscous_dissipation"] + H["polymer_dissipation"]
         res.append(abs(E[-1] - E[0] + np.sum(0.5 * (D[1:] + D[:-1]) * np.diff(H["t"]))))
@@ -132,7 +133,7 @@ def test_energy_budget_residual_falls_as_dt_squared():
 
 @pytest.mark.slow
 def test_second_run_with_other_parameters_reuses_the_compiled_step():
-    kw = dict(n_xi=23, n_eta=7, dt=0.2, t_end=0.6)  # a grid no other test compiles
+    kw = dict(n_xi=23, n_eta=7, dt=0.2, t_end=0.6, rtol=None)  # a grid no other test compiles
     with compilations() as compiles:
         eu.collapse(jv.OldroydB(0.05, float("inf"), 0.5), eps=0.05, **kw)
         first = len(compiles)
@@ -200,7 +201,7 @@ def test_adaptive_steps_converge_with_the_tolerance():
     tolerance proportionality of a second-order method with error-per-step control."""
     mat = jv.Newtonian(0.79)
     kw = dict(eps=0.05, n_xi=41, n_eta=7, t_end=20.0)
-    ref = eu.collapse(mat, dt=0.025, **kw).history
+    ref = eu.collapse(mat, dt=0.025, rtol=None, **kw).history
     errs, steps = [], []
     for rtol in (1e-3, 1e-4):
         # the default error scale (the deviation; atol only a guard against zero). With
@@ -222,7 +223,7 @@ def test_failed_run_keeps_its_history_and_describes_the_last_state():
     # Newton allowed one iteration at an unreachable tolerance: every step is rejected
     newton = {"max_steps": 1, "rtol": 1e-15, "atol": 1e-300, "ftol": 1e-300}
     run = eu.collapse(jv.OldroydB(0.1, float("inf"), 0.79), n_xi=21, n_eta=7, dt=0.5,
-                      t_end=5.0, newton=newton)
+                      t_end=5.0, newton=newton, rtol=None)
     assert run.status == "failed"
     assert "dt_min" in run.message and "last good state at t = 0" in run.message
     assert "largest polymer stress" in run.message
@@ -240,7 +241,7 @@ def test_fig3_thread_rests_on_the_elastic_equilibrium():
     equilibrium; with labels (the default now) and the half-node equilibrium the bounds hold
     (on 9 x 201 at dt = 0.1 alone: 1.1e-3 in shape, at the junction)."""
     mat = jv.OldroydB(0.0119, float("inf"), 0.79)
-    runs = [eu.collapse(mat, eps=0.05, n_xi=201, n_eta=9, dt=dt, t_end=60.0)
+    runs = [eu.collapse(mat, eps=0.05, n_xi=201, n_eta=9, dt=dt, t_end=60.0, rtol=None)
             for dt in (0.1, 0.05)]
     for run in runs:
         assert run.status == "completed", run.message
@@ -271,7 +272,7 @@ def test_finite_lam_thread_thins_at_the_elasto_capillary_rate():
     1.04 at h = 0.18 and 1.02 at h = 0.1, times 1/(3 lam); the fit below gives 1.02."""
     lam = 60.0
     run = eu.collapse(jv.OldroydB(0.0395, lam, 3.16), eps=0.05, n_xi=201, n_eta=9, dt=0.5,
-                      t_end=320.0, h_break=0.01)
+                      t_end=320.0, h_break=0.01, rtol=None)
     assert run.status == "completed", run.message
     t, h = run.history["t"], run.history["h_min"]
     sel = (h < 0.15) & (h > 0.07)  # after the thread forms, before it pinches at the drop
@@ -289,7 +290,7 @@ def _rest_spectrum(field):
 
     mat = jv.OldroydB(0.0119, float("inf"), 0.79)
     run = eu.collapse(mat, eps=0.05, n_xi=51, n_eta=7, dt=0.5, t_end=45.0,
-                      steady_speed=1e-30, polymer_field=field)
+                      steady_speed=1e-30, polymer_field=field, rtol=None)
     assert run.status == "completed", run.message
     u = np.asarray(run.u).copy()
     u[:, :14] = 0.0
@@ -323,7 +324,7 @@ def test_labels_and_conformation_agree_during_the_collapse(model):
 
     def h(field, dt):
         run = eu.collapse(mat, eps=0.05, n_xi=21, n_eta=7, dt=dt, t_end=10.0,
-                          polymer_field=field)
+                          polymer_field=field, rtol=None)
         assert run.status == "completed", run.message
         return np.asarray(run.scene.split(run.u)[3])
 
@@ -339,7 +340,7 @@ def test_fig3_thread_reaches_rest_and_stays_there_to_t_1000(tmp_path):
     t = 1000, h_min moving by 1e-6 between t = 500 and 1000)."""
     mat = jv.OldroydB(0.0119, float("inf"), 0.79)
     ck = tmp_path / "checkpoint.npz"
-    kw = dict(eps=0.05, n_xi=201, n_eta=11, dt=0.1, snapshot_every=10**9)
+    kw = dict(eps=0.05, n_xi=201, n_eta=11, dt=0.1, snapshot_every=10**9, rtol=None)
     run = eu.collapse(mat, t_end=1000.0, checkpoint=ck, **kw)
     assert run.status == "steady", run.message
     t_steady = run.history["t"][-1]
@@ -356,7 +357,7 @@ def test_fig3_thread_reaches_rest_and_stays_there_to_t_1000(tmp_path):
 
 def test_run_state_has_named_fields():
     run = eu.collapse(jv.OldroydB(0.2, float("inf"), 0.79), eps=0.05, n_xi=21, n_eta=7,
-                      dt=0.5, t_end=2.0, snapshot_every=2)
+                      dt=0.5, t_end=2.0, snapshot_every=2, rtol=None)
     st = run.state()
     ur, uz, p, h, X = (np.asarray(a) for a in run.scene.split(run.u))
     np.testing.assert_array_equal(st.h, h)
@@ -382,7 +383,7 @@ def test_accelerator_factorization_runs_the_thread_to_the_same_states(monkeypatc
     from jaxvisco.solver import _banded
 
     mat = jv.OldroydB(0.1, float("inf"), 0.79)
-    kw = dict(n_xi=61, n_eta=7, dt=0.1, t_end=2.0)
+    kw = dict(n_xi=61, n_eta=7, dt=0.1, t_end=2.0, rtol=None)
     scan = eu.collapse(mat, **kw)
     monkeypatch.setattr(_banded, "default_method", lambda: "partitioned")
     part = eu.collapse(mat, **kw)
@@ -396,7 +397,7 @@ def test_a_first_compilation_is_announced_once(monkeypatch, capsys):
     from jaxvisco.thread import _threadrun
 
     monkeypatch.setattr(_threadrun, "_ANNOUNCED", set())
-    kw = dict(eps=0.05, n_xi=21, n_eta=7, dt=0.5, t_end=1.0)
+    kw = dict(eps=0.05, n_xi=21, n_eta=7, dt=0.5, t_end=1.0, rtol=None)
     mat = jv.OldroydB(0.1, float("inf"), 0.79)
     eu.collapse(mat, **kw)
     first = capsys.readouterr().err

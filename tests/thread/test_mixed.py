@@ -76,7 +76,7 @@ def test_agrees_with_method_I(material):
     (the Fig. 3 thread is at h = 0.49, the Newtonian one at 0.44). The issue asks for 1e-3;
     measured on 21 x 7: 1.6e-4 (Fig. 3); on 41 x 7 2.7e-5 (Fig. 3) and 3.7e-5 (Newtonian):
     the two methods' spatial errors, falling with the grid."""
-    kw = dict(eps=0.05, n_xi=21, n_eta=7, dt=0.1, t_end=20.0)
+    kw = dict(eps=0.05, n_xi=21, n_eta=7, dt=0.1, t_end=20.0, rtol=None)
     a, b = jv.collapse_mixed(material, **kw), jv.collapse(material, **kw)
     assert a.status == b.status == "completed"
     np.testing.assert_allclose(a.history["t"], b.history["t"])
