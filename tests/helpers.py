@@ -99,3 +99,100 @@ def sigint_after_rows(path, rows: int):
     watcher.start()
     yield
     watcher.join(timeout=60)
+
+
+def code_blocks(path):
+    """The fenced code blocks of a Markdown file: ``(language, first line number, text)``."""
+    from pathlib import Path
+
+    blocks, lang, start, lines = [], None, 0, []
+    for i, line in enumerate(Path(path).read_text().splitlines(), 1):
+        if line.startswith("```"):
+            if lang is None:
+                lang, start, lines = line[3:].strip() or "text", i + 1, []
+            else:
+                blocks.append((lang, start, "\n".join(lines) + "\n"))
+                lang = None
+        elif lang is not None:
+            lines.append(line)
+    return blocks
+
+
+def shell_commands(text):
+    """The commands of a ``bash`` block, one per line, without comments (``# ...``); the
+    installing ``pip install ... &&`` in front of a command is left out (the environment
+    that runs them is installed), and so is the test command itself."""
+    out = []
+    for line in text.splitlines():
+        line = line.split("  #")[0].strip()
+        if not line or line.startswith("#"):
+            continue
+        if line.startswith("pip install"):
+            line = line.partition("&&")[2].strip()
+        if line and not line.startswith("python -m pytest"):
+            out.append(line)
+    return out
+
+
+def documented_files(root):
+    """The Markdown files whose code blocks a user runs: the README, the examples' README and
+    the documentation pages."""
+    from pathlib import Path
+
+    root = Path(root)
+    return [root / "README.md", root / "examples" / "README.md",
+            *sorted((root / "docs").glob("*.md"))]
+
+
+def documented_blocks(root):
+    """Every ``python`` and ``bash`` block of :func:`documented_files`: ``(file relative to
+    root, line, language, text)``."""
+    from pathlib import Path
+
+    out = []
+    for path in documented_files(root):
+        for lang, line, text in code_blocks(path):
+            if lang in ("python", "bash"):
+                out.append((str(path.relative_to(Path(root))), line, lang, text))
+    return out
+
+
+def run_block(lang, text, cwd, *, timeout=3600):
+    """Run one documented block in ``cwd`` as a user would (a ``python`` block as a script,
+    a ``bash`` block command by command, with this interpreter's ``bin`` on the path and the
+    compilation cache off): ``[{"command", "returncode", "wall_s", "output"}]``, stopping at
+    the first command that fails."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = dict(os.environ, MPLBACKEND="Agg", JAXVISCO_COMPILE_CACHE="0",
+               PATH=str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
+    env.pop("JAXVISCO_TEST_CACHE", None)
+    if lang == "python":
+        (Path(cwd) / "block.py").write_text(text)
+        commands = [("python block.py", [sys.executable, "block.py"])]
+    else:
+        commands = [(c, ["bash", "-c", c]) for c in shell_commands(text)]
+    results = []
+    for shown, argv in commands:
+        t0 = time.perf_counter()
+        r = subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True,
+                           timeout=timeout)
+        results.append({"command": shown, "returncode": r.returncode,
+                         "wall_s": time.perf_counter() - t0,
+                         "output": (r.stdout + r.stderr)[-4000:]})
+        if r.returncode != 0:
+            break
+    return results
+
+
+def fresh_folder(tmp, root):
+    """A folder that looks like the repository's root to the documented commands: the
+    example data (linked), nothing else."""
+    from pathlib import Path
+
+    tmp = Path(tmp)
+    tmp.mkdir(parents=True, exist_ok=True)
+    (tmp / "examples").symlink_to(Path(root) / "examples")
+    return tmp

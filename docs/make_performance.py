@@ -1,0 +1,278 @@
+"""Write docs/performance.md from benchmarks/results/*.json, so that the page's numbers are
+the committed benchmark results and nothing else (``--check``: exit 1 when the page differs
+from what the JSON gives; ``tests/test_docs.py`` runs it).
+
+    python docs/make_performance.py [--check]
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "benchmarks" / "results"
+PAGE = ROOT / "docs" / "performance.md"
+
+
+def _load(name):
+    path = RESULTS / f"{name}.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _fmt(v, digits=3):
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if v != v:
+            return "nan"
+        if v == 0:
+            return "0"
+        a = abs(v)
+        if 1e-3 <= a < 1e5:
+            text = f"{v:.{digits}g}"
+            return f"{v:.0f}" if "e" in text else text
+        return f"{v:.{max(digits - 1, 1)}e}"
+    return str(v)
+
+
+class P:
+    """A value shown to ``digits`` significant digits in a table."""
+
+    def __init__(self, value, digits=6):
+        self.value, self.digits = value, digits
+
+
+def _cell(c):
+    text = _fmt(c.value, c.digits) if isinstance(c, P) else c if isinstance(c, str) else _fmt(c)
+    return text.replace("|", "\\|")
+
+
+def _table(head, rows):
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out += ["| " + " | ".join(_cell(c) for c in r) + " |" for r in rows]
+    return "\n".join(out) + "\n"
+
+
+def _source(name, parts, data):
+    """Where a table comes from: the JSON, the command that writes it (``parts`` its
+    ``--parts``, or ``None`` for the script's own arguments) and the machine."""
+    machine = data.get("machine", "")
+    args = f" --parts {parts}" if parts else ""
+    return (f"\n*From `benchmarks/results/{name}.json` (`python benchmarks/{name}.py{args}`), "
+            f"machine `{machine}`.*\n")
+
+
+def _main_job(e):
+    a = e["adaptive"]
+    rows = [(r["config"], "off" if r["rtol"] is None else _fmt(r["rtol"]), r["steps"],
+             r["factorizations"], r.get("newton_iterations"), r["wall_s"],
+             r["h_min_60_error"], r["status"]) for r in a["runs"]]
+    return [f"## The main job's scene and its step control\n\n"
+            f"The Fig. 3 scene on {a['grid']} to steady (largest speed below 1e-5): each row "
+            f"switches on one change of the step control. Stepping time is that of a second "
+            f"run in the same process (compiled code reused); the h_min(60) error is against "
+            f"the dt -> 0 value from fixed steps, {_fmt(a['h_min_60_dt_to_0'], 7)}.\n",
+            _table(["step control", "rtol", "steps", "factorizations", "Newton iterations",
+                    "stepping s", "h_min(60) error", "status"], rows),
+            _source("eulerian", "adaptive", e)]
+
+
+def _linear(e):
+    L = e["linear"]
+    rows = [(r["material"], r["steps"], r["accepted_steps"], r["rejected"], P(r["rate"]),
+             P(r["theory"]), r["error_vs_theory"]) for r in L["runs"]]
+    return [f"## The linear regime\n\nGrowth rate of a perturbation of eps = {L['eps']} on "
+            f"{L['grid']}, fitted over t in {L['window']}, against the Rayleigh-Chandrasekhar "
+            f"rate.\n", _table(["material", "steps", "accepted", "rejected", "rate", "theory",
+                                "relative error"], rows), _source("eulerian", "linear", e)]
+
+
+def _paper_fig3(e):
+    rows = []
+    for key, label in (("fig3_paper", "adaptive (rtol 1e-4), two-ended factor"),
+                       ("fig3_paper_scan", "adaptive, one-scan factor"),
+                       ("fig3_paper_coloured", "adaptive, coloured assembly"),
+                       ("fig3_paper_fixed_dt", "fixed dt = 0.05")):
+        r = e.get(key)
+        if r:
+            rows.append((label, r["steps"], r["factorizations"], r["wall_s"],
+                         P(r["h_min_final"]), r["h_min_difference_to_equilibrium"],
+                         r["peak_rss_gib"]))
+    return ["## The paper's Fig. 3 run, 22 x 1000 to t = 100\n",
+            _table(["run", "steps", "factorizations", "wall s (with compile)", "h_min(100)",
+                    "minus the 11 x 1001 equilibrium", "peak GiB"], rows),
+            _source("eulerian", "fig3 fig3-scan fig3-coloured fig3-fixed", e)]
+
+
+def _steps(e, m):
+    rows = [(r["grid"], r["unknowns_per_column"], r["step_s"], r["step_s_reusing_factors"],
+             r["step_s_factoring"], r["compile_s"], r["peak_rss_gib"]) for r in e["steps"]]
+    mn = e["minimal"]
+    mrows = [(k, v["unknowns_per_column"], v["step_s"], v["step_s_factoring"], v["compile_s"])
+             for k, v in mn.items() if isinstance(v, dict)]
+    xrows = [(r["method"], r["grid"], r["unknowns_per_column"], r["step_s"],
+              r["newton_per_step"], r["factorizations_per_step"], r["compile_s"])
+             for r in m["steps"]]
+    return ["## Cost per step\n\nMethod I, labels, dt = 0.05:\n",
+            _table(["grid", "unknowns per column", "s per step", "reusing factors",
+                    "factoring", "compile s", "peak GiB"], rows),
+            _source("eulerian", "steps", e),
+            "\nModel only what a scene needs: the Newtonian thread against the same liquid "
+            "carrying passive polymer labels:\n",
+            _table(["scene", "unknowns per column", "s per step", "factoring step s",
+                    "compile s"], mrows), _source("eulerian", "minimal", e),
+            "\nMethod II against method I on the Fig. 3 scene (dt = 0.01, 8 steps):\n",
+            _table(["method", "grid", "unknowns per column", "s per step", "Newton per step",
+                    "factorizations per step", "compile s"], xrows),
+            _source("mixed", "steps", m)]
+
+
+def _orders(e, m, q):
+    rows = []
+    for name in ("xi", "eta", "dt"):
+        c = e["convergence"][name]
+        rows.append(("method I", name, ", ".join(r["grid"] + (f" dt {r['dt']}" if name == "dt"
+                                                             else "") for r in c["runs"]),
+                     "; ".join(", ".join(_fmt(x) for x in o) for o in c["observed_orders"])))
+    for name in ("xi", "eta", "dt"):
+        c = m["convergence"][name]
+        rows.append(("method II (solid)", name, ", ".join(
+            f"{r['n_eta']}x{r['n_xi']}" + (f" dt {r['dt']}" if name == "dt" else "")
+            for r in c["rows"]), _fmt(c["observed_order_h_min"]) if c["observed_order_h_min"]
+            else f"spectral (Richardson ratio {_fmt(c['richardson_ratio_h_min'])})"))
+    qc = q["convergence"]
+    rows.append(("equilibrium, G = 0.1", "xi", ", ".join(qc["xi_errors_G0.1"]),
+                 _fmt(qc["xi_order_G0.1"])))
+    return ["## Convergence orders\n\nObserved orders of h_min under refinement (method I: at "
+            "t = 16 and 22; method II: the elastic solid at t = 8; the equilibrium against "
+            "11 x 2001). FD4 in xi gives 4, BDF2 in dt 2, Chebyshev in eta spectral.\n",
+            _table(["method", "refined", "runs", "observed order"], rows),
+            _source("eulerian", "convergence", e) + " " + _source("mixed", "convergence", m)
+            + " " + _source("equilibrium", "convergence", q)]
+
+
+def _models(e):
+    rows = []
+    for part in ("models", "extremes"):
+        for k, r in e[part].items():
+            rows.append((k, r["status"], P(r["t_final"], 4), P(r["h_min_final"], 4), r["steps"],
+                         r["rejected"], r["wall_s"]))
+    return ["## Models and extremes (9 x 201, fixed steps)\n\nWhere the fixed uniform axial "
+            "mesh stops: a `failed` status here is the energy monitor (the discretisation "
+            "going unstable in an unresolved neck or junction), with the last good state "
+            "kept.\n", _table(["run", "status", "stopped at t", "h_min there", "steps",
+                               "rejected", "wall s"], rows),
+            _source("eulerian", "models extremes", e)]
+
+
+def _equilibrium(q, f):
+    rows = [(r["grid"], min(r["G"]), r["status"], r["wall_s"], r["compile_s"], r["attempts"],
+             r["rejected"], P(r["h_min"].get(str(min(r["G"]))))) for r in q["timing"]]
+    out = ["## The elastic equilibrium\n",
+           _table(["grid", "continued to G", "status", "wall s", "compile s", "attempts",
+                   "rejected", "h_min"], rows), _source("equilibrium", "timing", q)]
+    if f:
+        eq, m1 = f["equilibrium"], f["method1"]
+        out += ["\nFig. 5 at the paper's resolution:\n",
+                _table(["run", "grid", "wall s", "h_min", "status"],
+                       [("equilibrium, continued from G = 100", eq["grid"],
+                         eq["continuation_wall_s"], P(eq["h_min"]), eq["status"]),
+                        (f"method I, dt = {m1['dt']}, to t = 200", m1["grid"], m1["wall_s"],
+                         P(m1["h_min"]), m1["status"])]),
+                f"\nThe two shapes differ by at most {_fmt(m1['shape_max_difference'])} (at "
+                f"z = {_fmt(m1['shape_max_difference_at_z'])}), h_min by "
+                f"{_fmt(m1['h_min_difference'])}.\n",
+                _source("fig5", None, f).rstrip() + " Method I ran to t = 200 (`--t-end 200`).\n"]
+    return out
+
+
+def _methods(m, r):
+    f8 = m["fig8"]
+    rows = []
+    for key, label in (("fig3_scene", "Fig. 3 scene"), ("newtonian", "Newtonian")):
+        c = f8[key]
+        for meth in ("mixed", "eulerian"):
+            x = c[meth]
+            rows.append((label, c.get("grid", f8["grid"]), c["dt"], meth, x["status"],
+                         P(x["t_final"], 5), P(x["h_min_final"]), x["wall_s"]))
+    out = ["## Method II against method I\n", _table(
+        ["scene", "grid", "dt", "method", "status", "t final", "h_min final", "wall s"], rows),
+        f"\nLargest h_min difference: {_fmt(f8['fig3_scene']['max_h_min_difference'])} (Fig. 3 "
+        f"scene, to t = 200), {_fmt(f8['newtonian']['max_h_min_difference'])} (Newtonian, to "
+        f"t = {_fmt(f8['newtonian']['compared_to_t'])}).", _source("mixed", "fig8", m)]
+    if r:
+        rows = [(x["grid"], x["dt"], x["status"], x["t_final"], x["steps"], x["factorizations"],
+                 x["wall_s"], x["max_speed_at"].get("1000"), P(x["h_min_at"].get("1000")))
+                for x in r["long"]]
+        out += ["\n## The rest state to t = 1000 (labels, fixed dt)\n", _table(
+            ["grid", "dt", "status", "t final", "steps", "factorizations", "wall s",
+             "largest speed at t = 1000", "h_min at t = 1000"], rows),
+            _source("rest_state", "long", r)]
+    return out
+
+
+def _solver(s):
+    rows = [(r["grid"], r["block"], r["factor_s"], r.get("factor_two_ended_s"),
+             r.get("lapack_band_factor_s"), r["solve_s"], r["backward_error"])
+            for r in s["records"]]
+    return ["## The block-banded LU\n", _table(
+        ["grid", "block", "factor s (scan)", "two-ended s", "LAPACK dgbtrf s", "solve s",
+         "backward error"], rows), _source("solver_core", None, s)]
+
+
+def _fitting(ft, rh):
+    rows = [(k, v["first_fit_s"], v["second_fit_s"], v["steps"], v["chi2_red"],
+             v["max_error_in_stderr"]) for k, v in ft["cases"].items()]
+    trade = [(k, v["steps"], v["run_s"], v["compile_s"], v["max_error_A"])
+             for k, v in rh["solver_trade"].items()]
+    return ["## Fits\n\nEach case on synthetic data with noise; the largest distance of a "
+            "parameter from its generating value, in standard errors.\n",
+            _table(["case", "first fit s (compiling)", "second fit s", "steps", "chi2_red",
+                    "max error / stderr"], rows), _source("fitting", None, ft),
+            "\n## Rheometry: solver and tolerance\n\nGiesekus start-up of shear.\n",
+            _table(["solver", "steps", "run s", "compile s", "max error of A"], trade),
+            _source("rheometry", None, rh)]
+
+
+def _readme(b):
+    rows = [(f"`{x['file']}`:{x['line']}", x["lang"], x["command"], x["wall_s"],
+             "ok" if x["returncode"] == 0 else f"exit {x['returncode']}") for x in b["blocks"]]
+    return ["## The documented commands\n\nEvery code block of the README and these pages, "
+            "run as written from a fresh folder (`python benchmarks/readme.py`), one after "
+            "the other in one environment (JAX's compilation cache off).\n",
+            _table(["block", "language", "what", "wall s", "result"], rows),
+            _source("readme", None, b)]
+
+
+def render() -> str:
+    e, m, q = _load("eulerian"), _load("mixed"), _load("equilibrium")
+    parts = ["# Performance and accuracy\n\nGenerated by `python docs/make_performance.py` "
+             "from `benchmarks/results/*.json`: every number here is a committed benchmark "
+             "result. Timings compare as ratios within one JSON (one machine, one run); this "
+             "machine's timings spread by 15-20% between runs.\n"]
+    b = _load("readme")
+    if b:
+        parts += _readme(b)
+    parts += _main_job(e) + _linear(e) + _paper_fig3(e) + _steps(e, m) + _orders(e, m, q)
+    parts += _models(e) + _equilibrium(q, _load("fig5")) + _methods(m, _load("rest_state"))
+    parts += _solver(_load("solver_core")) + _fitting(_load("fitting"), _load("rheometry"))
+    return "\n".join(parts).rstrip() + "\n"
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true")
+    text = render()
+    if ap.parse_args().check:
+        if not PAGE.exists() or PAGE.read_text() != text:
+            print(f"{PAGE} is not what the JSON gives: run python docs/make_performance.py",
+                  file=sys.stderr)
+            sys.exit(1)
+    else:
+        PAGE.write_text(text)
+        print(PAGE)
