@@ -1,0 +1,138 @@
+"""Hand mutations of physics lines, each run against the default tests that should catch it
+(issue 38): a mutation is *killed* when a test fails, *survived* when they all pass. Each is
+applied in a temporary git worktree of HEAD (the working tree is never touched), whose
+package the tests import (checked). Writes benchmarks/results/mutations.json.
+
+    python benchmarks/mutations.py [--only NAME ...] [--workers 2]
+
+A mutation tool (mutmut, cosmic-ray) mutates every operator of a module and runs the suite
+per mutant: on these modules that is hundreds of mutants times minutes of compiling each, so
+this list is curated instead: the physics lines whose errors comparisons between the methods
+cannot see, and the four of the issue first.
+"""
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+THREAD = ["tests/thread", "tests/solver", "tests/cli/test_defaults.py"]
+MATERIALS = ["tests/materials", "tests/rheometry"]
+
+# name: (file, the line as it is, the mutated line, the tests that should catch it)
+MUTATIONS = {
+    # the four of issue 38
+    "eulerian: A La for A La^T": (
+        "jaxvisco/thread/_eulerian.py",
+        "rate = La @ At3 + At3 @ jnp.swapaxes(La, -1, -2)",
+        "rate = La @ At3 + At3 @ La", THREAD),
+    "eulerian: surface slope sign in the stress condition": (
+        "jaxvisco/thread/_eulerian.py",
+        "nvec, tvec, kappa = surface_frame(h, hx, hxx, 1.0, 0.0)",
+        "nvec, tvec, kappa = surface_frame(h, -hx, hxx, 1.0, 0.0)", THREAD),
+    "axisym: C = F^T F for B = F F^T": (
+        "jaxvisco/thread/_axisym.py",
+        "return inverse(Finv) @ inverse(Finv).T",
+        "return inverse(Finv).T @ inverse(Finv)", THREAD),
+    "axisym: second curvature term over ell for ell^3": (
+        "jaxvisco/thread/_axisym.py",
+        "kappa = z_xi / (r * ell) + (r_xi * z_xixi - z_xi * r_xixi) / ell**3",
+        "kappa = z_xi / (r * ell) + (r_xi * z_xixi - z_xi * r_xixi) / ell", THREAD),
+    # more lines of the shared layer and of the methods
+    "axisym: normal's sign": (
+        "jaxvisco/thread/_axisym.py", "nr, nz = z_xi / ell, -r_xi / ell",
+        "nr, nz = z_xi / ell, r_xi / ell", THREAD),
+    "axisym: hoop term of the gradient": (
+        "jaxvisco/thread/_axisym.py",
+        "hoop = jnp.where(axis, frr, fr / jnp.where(axis, 1.0, r))",
+        "hoop = jnp.where(axis, frr, 0.5 * fr / jnp.where(axis, 1.0, r))", THREAD),
+    "axisym: chain rule's metric term": (
+        "jaxvisco/thread/_axisym.py", "frr, frz = fr_eta / r_eta, fr_xi - s * fr_eta",
+        "frr, frz = fr_eta / r_eta, fr_xi + s * fr_eta", THREAD),
+    "axisym: tangential traction": (
+        "jaxvisco/thread/_axisym.py", "return t_r * nr + t_z * nz + kappa, t_r * tr + t_z * tz",
+        "return t_r * nr + t_z * nz + kappa, t_r * tr - t_z * tz", THREAD),
+    "eulerian: hoop stress in the radial momentum": (
+        "jaxvisco/thread/_eulerian.py",
+        "div_r = T_r[..., 0] + T_z[..., 1] + (T[..., 0] - T[..., 3]) / rI",
+        "div_r = T_r[..., 0] + T_z[..., 1] + (T[..., 0] + T[..., 3]) / rI", THREAD),
+    "eulerian: kinematic condition": (
+        "jaxvisco/thread/_eulerian.py", "kinematic = ht + uz[:, S] * hx - ur[:, S]",
+        "kinematic = ht - uz[:, S] * hx - ur[:, S]", THREAD),
+    "eulerian: relaxation halved at finite lam": (
+        "jaxvisco/thread/_eulerian.py", "rate = rate + mode.relaxation_rate(At3)",
+        "rate = rate + 0.5 * mode.relaxation_rate(At3)", THREAD),
+    "eulerian: solvent stress 2 eta_s D -> eta_s L": (
+        "jaxvisco/thread/_eulerian.py", "T = T + material.eta_s * (L + L.T)",
+        "T = T + material.eta_s * (L + L)", THREAD),
+    # the material core
+    "material: slip gradient's second term": (
+        "jaxvisco/materials/_kinematics.py",
+        "return 0.5 * (1.0 + a) * L - 0.5 * (1.0 - a) * L.T",
+        "return 0.5 * (1.0 + a) * L + 0.5 * (1.0 - a) * L.T", MATERIALS),
+    "material: Giesekus quadratic term's sign": (
+        "jaxvisco/materials/_material.py", "return -(D + self.alpha * D @ D)",
+        "return -(D - self.alpha * D @ D)", MATERIALS),
+}
+
+
+def _worktree(tmp: Path) -> Path:
+    path = tmp / "tree"
+    subprocess.run(["git", "worktree", "add", "--detach", str(path), "HEAD"], cwd=ROOT,
+                   check=True, capture_output=True)
+    return path
+
+
+def _run(tree: Path, tests, workers: int) -> tuple[int, str, float]:
+    code = ("import jaxvisco, sys; from pathlib import Path; "
+            f"assert Path(jaxvisco.__file__).resolve().is_relative_to(Path({str(tree)!r}))")
+    subprocess.run([sys.executable, "-c", code], cwd=tree, check=True)
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+                        "-n", str(workers), *tests], cwd=tree, capture_output=True, text=True)
+    failed = [ln for ln in r.stdout.splitlines() if ln.startswith("FAILED")]
+    return r.returncode, (failed[0] if failed else r.stdout.strip().splitlines()[-1]), \
+        time.perf_counter() - t0
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--only", nargs="*")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "mutations.json"))
+    args = p.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = _worktree(Path(tmp))
+        try:
+            for name, (file, old, new, tests) in MUTATIONS.items():
+                if args.only and name not in args.only:
+                    continue
+                path = tree / file
+                text = path.read_text()
+                assert text.count(old) == 1, (name, "the line is not there once")
+                path.write_text(text.replace(old, new))
+                try:
+                    code, what, wall = _run(tree, tests, args.workers)
+                finally:
+                    path.write_text(text)
+                status = "killed" if code == 1 else "survived" if code == 0 else f"error {code}"
+                rows.append({"mutation": name, "file": file, "status": status,
+                             "caught_by": what if status == "killed" else None,
+                             "tests": tests, "wall_s": wall})
+                print(f"{status:9s} {name}: {what} ({wall:.0f} s)", flush=True)
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT,
+                           capture_output=True)
+    Path(args.out).write_text(json.dumps({"machine": platform.platform(), "mutations": rows},
+                                         indent=1) + "\n")
+    print(args.out)
+
+
+if __name__ == "__main__":
+    main()
