@@ -95,8 +95,10 @@ def _run(tree: Path, tests, workers: int) -> tuple[int, str, float]:
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
                         "-n", str(workers), *tests], cwd=tree, capture_output=True, text=True)
-    failed = [ln for ln in r.stdout.splitlines() if ln.startswith("FAILED")]
-    return r.returncode, (failed[0] if failed else r.stdout.strip().splitlines()[-1]), \
+    failed = [ln for ln in r.stdout.splitlines() if ln.startswith(("FAILED", "ERROR"))]
+    # -x under xdist ends with "Interrupted" (exit code 2) after the first failure
+    code = 1 if failed else r.returncode
+    return code, (failed[0] if failed else r.stdout.strip().splitlines()[-1]), \
         time.perf_counter() - t0
 
 
