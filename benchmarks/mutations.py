@@ -70,6 +70,27 @@ MUTATIONS = {
     "eulerian: solvent stress 2 eta_s D -> eta_s L": (
         "jaxvisco/thread/_eulerian.py", "T = T + material.eta_s * (L + L.T)",
         "T = T + material.eta_s * (L + L)", THREAD),
+    "mixed: velocity from the map, F . X_n,t's sign": (
+        "jaxvisco/thread/_mixed.py",
+        'rel_z = -(F[..., 1, 0] * Rt + F[..., 1, 1] * Zt) - d["vz"]',
+        'rel_z = -(F[..., 1, 0] * Rt - F[..., 1, 1] * Zt) - d["vz"]', THREAD),
+    "mixed: mesh velocity dropped from the advection": (
+        "jaxvisco/thread/_mixed.py", 'wr, wz = dI["vr"] - rt[:, I], dI["vz"]',
+        'wr, wz = dI["vr"], dI["vz"]', THREAD),
+    "equilibrium: surface shear stress from P F^T": (
+        "jaxvisco/thread/_equilibrium.py", "s_rz = (Ps[:, 0] * zR + Ps[:, 1] * zZ) / Js",
+        "s_rz = (Ps[:, 0] * zR - Ps[:, 1] * zZ) / Js", THREAD),
+    "equilibrium: hoop term of the axial balance": (
+        "jaxvisco/thread/_equilibrium.py", "E_z = dR[..., 2] + dZ[..., 3] + P[..., 2] / RI",
+        "E_z = dR[..., 2] + dZ[..., 3] - P[..., 2] / RI", THREAD),
+    "diagnostics: viscous dissipation 2 eta D:D -> eta D:D": (
+        "jaxvisco/thread/_eulerian.py",
+        '"viscous_dissipation": dV(2 * material.eta_s * jnp.sum(D * D, axis=(-2, -1))),',
+        '"viscous_dissipation": dV(material.eta_s * jnp.sum(D * D, axis=(-2, -1))),', THREAD),
+    "diagnostics: method II's elastic energy halved": (
+        "jaxvisco/thread/_mixed.py",
+        'out["elastic"] = dV(material.energy(_conformation3(scene, d)))',
+        'out["elastic"] = dV(0.5 * material.energy(_conformation3(scene, d)))', THREAD),
     # the material core
     "material: slip gradient's second term": (
         "jaxvisco/materials/_kinematics.py",
@@ -131,8 +152,15 @@ def main():
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT,
                            capture_output=True)
-    Path(args.out).write_text(json.dumps({"machine": platform.platform(), "mutations": rows},
-                                         indent=1) + "\n")
+    out = Path(args.out)
+    if args.only and out.exists():  # keep the other mutations' rows
+        ran = {r["mutation"] for r in rows}
+        rows = [r for r in json.loads(out.read_text())["mutations"]
+                if r["mutation"] not in ran] + rows
+        order = list(MUTATIONS)
+        rows.sort(key=lambda r: order.index(r["mutation"]) if r["mutation"] in order else 1e9)
+    out.write_text(json.dumps({"machine": platform.platform(), "mutations": rows}, indent=1)
+                   + "\n")
     print(args.out)
 
 

@@ -9,6 +9,37 @@ import pytest
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
 
 
+def _spectrum_recovered(ns):
+    spec, G, lam = ns["spec"], ns["G"], ns["lam"]
+    assert spec.n_modes == 3  # BIC picks the three generating modes
+    for k in range(3):  # ascending lam, as generated
+        assert abs(spec.G[k] - G[k]) < 3 * spec.G_stderr[k]
+        assert abs(spec.lam[k] - lam[k]) < 3 * spec.lam_stderr[k]
+
+
+# the numbers each notebook prints beside the statement it checks (issue 38: asserted), by
+# the index of the cell after which they hold
+CHECKS = {
+    "rheometry.ipynb": {
+        # Oldroyd-B CaBER: R ~ exp(-t/(3 lam)) (Entov-Hinch); measured 0.99700 over t > 18,
+        # where the thinning is not yet fully asymptotic
+        9: lambda ns: (abs(ns["rate"] * 3 - 1) < 1e-2
+                       # Newtonian: R = 1 - t/(6 eta) to r_min = 1e-4 (Papageorgiou's
+                       # 0.0709 aside: the 0D balance), t = 0.6 (1 - r_min); solver rtol 1e-9
+                       and abs(float(ns["newt"].t_breakup) - 0.6 * (1 - 1e-4)) < 1e-6),
+        # the Jeffreys creep compliance: measured 1.5e-9 (solves at rtol 1e-9)
+        13: lambda ns: float(abs(ns["c"].compliance - ns["J"]).max()) < 1e-8,
+        15: lambda ns: _spectrum_recovered(ns) is None,
+    },
+    "thread.ipynb": {
+        1: lambda ns: ns["res"].status == "completed",
+        # Rayleigh-Chandrasekhar rate 0.12913 (k = 1/2, Oh = 0.79); measured 0.12916, BDF2's
+        # phase error at dt = 0.2 is (omega dt)^2/3 = 2e-4 of it
+        3: lambda ns: abs(ns["omega"] / 0.129127 - 1) < 1e-3,
+    },
+}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
 def test_notebook_runs(path, monkeypatch):
@@ -22,3 +53,5 @@ def test_notebook_runs(path, monkeypatch):
         if cell["cell_type"] == "code":
             source = "".join(cell["source"])
             exec(compile(source, f"{path.name}[cell {i}]", "exec"), namespace)
+            check = CHECKS.get(path.name, {}).get(i)
+            assert check is None or check(namespace), f"{path.name}[cell {i}]: its numbers"

@@ -179,3 +179,47 @@ def test_a_start_on_its_bound_moves_inside():
     # the summary names every parameter with its value, as the command line's table does
     text = str(res)
     assert "converged" in text and all(n in text for n in ("G", "lam", "eta_s"))
+
+
+def _wide_saos(seed=5):
+    """SAOS of Oldroyd-B over five decades of frequency (G' spans ten decades), 2% noise."""
+    w = np.geomspace(1e-2, 1e3, 26)
+    r = rh.saos(jv.OldroydB(3.0, 0.4, eta_s=0.05), w)
+    rng = np.random.default_rng(seed)
+    gs = np.asarray(r.g_storage) * (1 + 0.02 * rng.standard_normal(w.size))
+    gl = np.asarray(r.g_loss) * (1 + 0.02 * rng.standard_normal(w.size))
+    return jv.Experiment("saos", w, {"g_storage": gs, "g_loss": gl})
+
+
+@pytest.mark.parametrize("weighting", ["relative", "rms"])
+def test_a_fit_minimises_the_loss_of_its_weighting(weighting):
+    """Each weighting is a different least-squares problem: the fitted values are a
+    stationary point of ``fit_loss`` with that weighting (its gradient in the log-parameters
+    vanishes to the optimiser's tolerance), and not of the other one's (issue 38: the
+    relative weighting had no test)."""
+    exp = _wide_saos()
+    names = ["G", "lam", "eta_s"]
+    start = jv.OldroydB(1.0, 1.0, eta_s=0.1)
+    res = jv.fit(start, exp, names, weighting=weighting)
+    assert bool(res.converged), res.message
+    v = jnp.array([res.values[n] for n in names])
+    other = "rms" if weighting == "relative" else "relative"
+
+    def grad(w):  # d loss / d log p, so that the three parameters weigh alike
+        return jax.grad(lambda lv: jv.fit_loss(start, [exp], names, jnp.exp(lv),
+                                               weighting=w))(jnp.log(v))
+
+    own, theirs = np.abs(grad(weighting)), np.abs(grad(other))
+    assert own.max() < 1e-6 * max(theirs.max(), 1e-300), (own, theirs)
+
+
+def test_adam_reaches_the_noise_free_optimum():
+    """optax's Adam (``method="adam"``, issue 38: untested) on noise-free SAOS of Oldroyd-B
+    from a start a factor 3 off: the generating values to 1e-3 (Adam's fixed learning rate
+    leaves a small limit cycle; Levenberg-Marquardt reaches 1e-8 on the same problem)."""
+    w = np.geomspace(0.1, 100, 20)
+    r = rh.saos(jv.OldroydB(3.0, 0.4), w)
+    exp = jv.Experiment("saos", w, {"g_storage": r.g_storage, "g_loss": r.g_loss})
+    res = jv.fit(jv.OldroydB(1.0, 1.0), exp, ["G", "lam"], method="adam", max_steps=2000)
+    assert res.values["G"] == pytest.approx(3.0, rel=1e-3)
+    assert res.values["lam"] == pytest.approx(0.4, rel=1e-3)

@@ -86,3 +86,25 @@ def test_four_mode_spectrum_over_four_decades_chosen_by_information_criteria():
         _within(fit, G, lam, 3)
         assert 0.6 < float(fit.result.chi2_red) < 1.5
         assert fit.scores[3][criterion] > fit.scores[4][criterion]
+
+
+def test_split_modes_are_one_mode_in_every_protocol():
+    """Two Oldroyd-B modes of one relaxation time carry the same A in any flow, so their sum
+    is one mode of the summed modulus, exactly (A obeys the same equation): creep, LAOS,
+    CaBER, start-up extension and step strain of MultiMode([OB(G1, lam), OB(G2, lam)]) equal
+    those of OB(G1 + G2, lam), to the transient solves' ~1e-8 (issue 38: these protocols had
+    no MultiMode test)."""
+    split = jv.MultiMode([jv.OldroydB(0.7, 1.5), jv.OldroydB(1.3, 1.5)], eta_s=0.2)
+    one = jv.OldroydB(2.0, 1.5, eta_s=0.2)
+    ts = np.linspace(0.0, 3.0, 7)
+    cases = [(rh.creep, (0.5, ts), {}, ("strain", "compliance")),
+             (rh.laos, (1.5, 2.0, ts), {}, ("sigma_xy", "n1")),
+             (rh.caber, (np.linspace(0.0, 2.0, 5),), {"gamma": 0.5}, ("radius",)),
+             (rh.startup_extension, (0.3, ts), {}, ("eta_e",)),
+             (rh.step_strain, (1.0, ts[1:]), {}, ("sigma_xy", "n1", "modulus"))]
+    for protocol, args, kw, names in cases:
+        a, b = protocol(split, *args, **kw), protocol(one, *args, **kw)
+        for name in names:
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name),
+                                       rtol=TRANSIENT_RTOL, atol=1e-10,
+                                       err_msg=f"{protocol.__name__}: {name}")

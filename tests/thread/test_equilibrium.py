@@ -222,6 +222,27 @@ def test_other_energies_share_the_path():
 
 
 @pytest.mark.slow
+def test_lower_convected_equilibrium_is_the_second_invariant_solid():
+    """a = -1 (Oldroyd-A at lam = inf, issue 38: untested): its stress -G F^-T F^-1 is, up to
+    the pressure, that of W = G/2 (I2(B) - 3) on B = F F^T with a = 1 (Cayley-Hamilton:
+    I1 B - B^2 = I2 I - I3 B^-1 with I3 = det B = 1). The two paths through the equilibrium
+    (the a = -1 conformation, the second-invariant energy) give one shape up to where the
+    discrete incompressibility enters: det F = 1 is imposed at the pressure's nodes, while
+    Cayley-Hamilton's I3 = 1 is used at every stress node. Measured 3.7e-7 on 41 x 7 at
+    G = 0.3 (the same with Newton tolerances 1000 times tighter), against 2.0e-3 between
+    the two solids' h_min; the bound is 5 times the measured. (Both stall at G = 0.1913 on
+    this grid, the same fold.)"""
+    G = 0.3
+    kw = dict(n_xi=41, n_eta=7, first_step=1.5)
+    lcm = jv.elastic_equilibrium(G, material=jv.LCM(1.0, jnp.inf), **kw)
+    si = jv.elastic_equilibrium(G, energy=jv.SecondInvariant(1.0), **kw)
+    assert lcm.status == si.status == "completed"
+    np.testing.assert_allclose(lcm.at(G).r, si.at(G).r, atol=2e-6)
+    nh = jv.elastic_equilibrium(G, **kw).at(G)  # a different solid: a different shape
+    assert abs(nh.h_min - lcm.at(G).h_min) > 1e-3
+
+
+@pytest.mark.slow
 def test_failed_continuation_keeps_every_converged_state():
     # G = 1e-4 is far below what a 7 x 41 Lagrangian grid resolves: the stretched thread
     # holds too few xi lines and the mesh folds near G = 0.02 (min_step 0.1 gives up after

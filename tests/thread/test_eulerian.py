@@ -97,8 +97,9 @@ def test_oldroyd_b_elastic_limit_settles_on_the_elastic_equilibrium(elastic_run)
     st = jv.elastic_equilibrium(0.2, n_xi=41, n_eta=9).at(0.2)
     # the equilibrium's surface nodes are material points; interpolate it to z = xi
     h_eq = CubicSpline(st.z_surface, st.h, bc_type="clamped")(run.scene.grid.xi)
-    # the issue's 1e-3 (Fig. 5, "identical"); measured 6.9e-6 on this grid
-    assert np.max(np.abs(np.asarray(h) - h_eq)) < 1e-3
+    # both methods' spatial errors (FD4 at 41 points, spectral in eta) and the spline:
+    # measured 2.2e-6 on this grid; the bound is 4.5 times that (Fig. 5 asks 1e-3)
+    assert np.max(np.abs(np.asarray(h) - h_eq)) < 1e-5
 
 
 @pytest.mark.slow
@@ -113,7 +114,7 @@ def test_energy_budget_closes(elastic_run):
     spent = np.concatenate([[0.0], np.cumsum(0.5 * (D[1:] + D[:-1]) * np.diff(H["t"]))])
     drop = E[0] - E[-1]
     assert drop > 0
-    # measured 1.3% of the energy released at dt = 0.5 (the error falls as dt^2: next test)
+    # measured 1.48% of the energy released at dt = 0.5 (the error falls as dt^2: next test)
     assert np.max(np.abs(E - E[0] + spent)) < 3e-2 * drop
 
 
@@ -178,20 +179,34 @@ def test_gradients_through_a_run_match_finite_differences():
     import jax
     import jax.numpy as jnp
 
-    def h_neck(G, Oh):
+    def h_neck(G, Oh, eps):
         mat = jv.OldroydB(G, float("inf"), Oh)
-        _, h, codes = jv.collapse_fixed(mat, eps=0.1, n_xi=21, n_eta=7, dt=0.5, n_steps=20)
+        _, h, codes = jv.collapse_fixed(mat, eps=eps, n_xi=21, n_eta=7, dt=0.5, n_steps=20)
         return h[-1, 0], codes
 
-    f = jax.jit(lambda G, Oh: h_neck(G, Oh)[0])
-    G, Oh = jnp.asarray(0.05), jnp.asarray(0.79)
-    _, codes = jax.jit(h_neck)(G, Oh)
+    f = jax.jit(lambda *p: h_neck(*p)[0])
+    p0 = (jnp.asarray(0.05), jnp.asarray(0.79), jnp.asarray(0.1))
+    _, codes = jax.jit(h_neck)(*p0)
     assert np.all(np.asarray(codes) == 0)
-    dG, dOh = jax.jit(jax.grad(f, argnums=(0, 1)))(G, Oh)
-    for grad, (dg, do) in ((dG, (1e-4, 0.0)), (dOh, (0.0, 1e-4))):
-        fd = (f(G + dg, Oh + do) - f(G - dg, Oh - do)) / (2 * (dg + do))
+    grads = jax.jit(jax.grad(f, argnums=(0, 1, 2)))(*p0)
+    for k, grad in enumerate(grads):  # G, Oh and the amplitude eps (issue 38)
+        step = [1e-4 if j == k else 0.0 for j in range(3)]
+        fd = (f(*(p + d for p, d in zip(p0, step))) - f(*(p - d for p, d in zip(p0, step))))
+        fd = fd / 2e-4
         # central differences at step 1e-4: truncation ~1e-8 relative, round-off ~1e-10
-        assert abs(float(grad) / float(fd) - 1) < 1e-5, (grad, fd)
+        assert abs(float(grad) / float(fd) - 1) < 1e-5, (k, grad, fd)
+
+
+def test_a_pinching_thread_ends_with_status_breakup():
+    """A Newtonian thread (Oh = 0.79, eps = 0.25) pinches; the run stops at the first step
+    with h_min below h_break, with status breakup, the message saying so, and every step
+    before kept (issue 38: no test reached this status). 21 x 7 as in test_references."""
+    run = eu.collapse(jv.Newtonian(0.79), eps=0.25, n_xi=21, n_eta=7, dt=0.2, t_end=60.0,
+                      h_break=0.2, rtol=None, quiet=True)
+    assert run.status == "breakup", run.message
+    h = run.history["h_min"]
+    assert h[-1] < 0.2 <= h[-2] and np.all(np.diff(h) < 0)
+    assert "h_min < 0.2" in run.message
 
 
 @pytest.mark.slow

@@ -73,16 +73,17 @@ def test_cylinder_at_rest_is_exact_and_the_jacobian_is_exact():
 def test_agrees_with_method_I(material):
     """Two independent discretisations of the same physics (Fig. 8: "virtually identical"):
     method II against method I at the same grid and steps through the collapse to t = 20
-    (the Fig. 3 thread is at h = 0.49, the Newtonian one at 0.44). The issue asks for 1e-3;
-    measured on 21 x 7: 1.6e-4 (Fig. 3); on 41 x 7 2.7e-5 (Fig. 3) and 3.7e-5 (Newtonian):
-    the two methods' spatial errors, falling with the grid."""
+    (the Fig. 3 thread is at h = 0.49, the Newtonian one at 0.44): the two methods' spatial
+    errors, falling with the grid. Measured on 21 x 7: 4.6e-5 (Fig. 3) and 3.9e-5
+    (Newtonian); the bound is 4-5 times that (the issue asked for 1e-3)."""
     kw = dict(eps=0.05, n_xi=21, n_eta=7, dt=0.1, t_end=20.0, rtol=None)
     a, b = jv.collapse_mixed(material, **kw), jv.collapse(material, **kw)
     assert a.status == b.status == "completed"
     np.testing.assert_allclose(a.history["t"], b.history["t"])
-    assert np.max(np.abs(a.history["h_min"] - b.history["h_min"])) < 1e-3
+    assert np.max(np.abs(a.history["h_min"] - b.history["h_min"])) < 2e-4
     # det F = 1 holds at the collocation nodes, the volume is an FD4 quadrature of pi h^2:
-    # their mismatch is a spatial error, not a leak (measured 1e-7 for Fig. 3 here)
+    # their mismatch is a spatial error, not a leak (measured 3.3e-6 for Fig. 3 and 3.8e-6
+    # for the Newtonian thread here)
     assert abs(a.history["volume"][-1] / a.history["volume"][0] - 1) < 1e-5
     assert a.history["h_min"][-1] < 0.5  # the collapse happened
 
