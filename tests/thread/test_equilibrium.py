@@ -121,6 +121,17 @@ def test_stiff_limit_is_the_reference_shape_to_order_one_over_G():
     assert d[0] < 1.0 / 100.0
 
 
+def test_the_thread_at_g_0_1_matches_the_converged_equilibrium(soft):
+    """A nonlinear reference in the default run (issue 38): h_min at G = 0.1 against the
+    11 x 2001 value 0.4372268652 (benchmarks/results/equilibrium.json, part convergence:
+    FD4 order 4.01 in xi, its own error about 3e-9 from 11 x 1001, 3.4e-9 from 15 eta
+    points). The module's 9 x 61 grid is 2.19e-4 above it (measured; FD4 at 61 points:
+    (101/61)^4 times the 2.9e-5 of 11 x 101); the bound is 3 times that."""
+    converged = 0.4372268652009827
+    err = soft.at(0.1).h_min - converged
+    assert 0 < err < 3 * 2.19e-4, err
+
+
 def test_volume_is_conserved_to_roundoff(soft):
     assert soft.status == "completed"
     for st in soft.path:

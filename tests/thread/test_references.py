@@ -11,6 +11,7 @@ flipped surface slope, B for C."""
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REFS = json.loads((Path(__file__).parent / "references.json").read_text())
@@ -44,3 +45,11 @@ def test_short_nonlinear_run_matches_the_converged_reference(name):
         bound = FACTOR * ref["coarse_error"][q] + 1e-12 * max(1.0, abs(want))
         assert abs(got - want) <= bound, (name, q, got, want, bound)
     assert H["h_min"][-1] < 0.6 and H["h_min"][0] > 0.74  # strongly deformed
+    # the energy budget of the same run (eq. energy balance: the free energy falls by what
+    # viscosity and relaxation dissipate), which no other default test checks: closed to
+    # 0.17-0.33% of the energy released on this grid (measured per scene; the trapezoid
+    # rule and BDF2 are both O(dt^2)); the bound is 3 times the largest
+    E = H["kinetic"] + H["elastic"] + H["surface"]
+    D = H["viscous_dissipation"] + H["polymer_dissipation"]
+    spent = np.sum(0.5 * (D[1:] + D[:-1]) * np.diff(H["t"]))
+    assert abs(E[-1] - E[0] + spent) < 1e-2 * (E[0] - E[-1]), (name, E[-1] - E[0] + spent)
