@@ -5,6 +5,7 @@ function without an entry fails ``test_every_public_function_has_a_documented_ca
 
 import inspect
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -19,11 +20,12 @@ L = jv.shear_gradient(1.0)
 
 
 def _fixed(fn):
-    out = fn(FIG3, eps=0.05, n_xi=21, n_eta=7, dt=0.5, n_steps=2)
+    """What the docstring promises, traced without compiling (``jax.eval_shape``: 1 s, not
+    30): the 3-tuple ``(t, h, codes)`` and its shapes. The values, and their derivatives,
+    are the slow gradient tests' (tests/thread/test_eulerian.py, test_mixed.py)."""
+    out = jax.eval_shape(lambda: fn(FIG3, eps=0.05, n_xi=21, n_eta=7, dt=0.5, n_steps=2))
     t, h, codes = out  # "the 3-tuple (t, h, codes)"
-    assert np.shape(t) == (3,) and np.shape(h) == (3, 21) and np.shape(codes) == (2,)
-    assert np.all(np.asarray(codes) == 0)
-    return h
+    assert t.shape == (3,) and h.shape == (3, 21) and codes.shape == (2,)
 
 
 def _run(fn):
