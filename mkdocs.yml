@@ -18,6 +18,9 @@ nav:
   - Extending: extending.md
   - Performance and accuracy: performance.md
   - Notebooks:
+      - "Fig. 3: the collapse to the plateau": notebooks/fig3_collapse.ipynb
+      - "Figs. 4-5: the elastic equilibrium": notebooks/fig4_5_equilibrium.ipynb
+      - "Fig. 8: methods I and II": notebooks/fig8_methods.ipynb
       - Rheometry: notebooks/rheometry.ipynb
       - The thread: notebooks/thread.ipynb
   - API: api.md

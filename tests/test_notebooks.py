@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 import pytest
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
@@ -30,6 +31,35 @@ CHECKS = {
         # the Jeffreys creep compliance: measured 1.5e-9 (solves at rtol 1e-9)
         13: lambda ns: float(abs(ns["c"].compliance - ns["J"]).max()) < 1e-8,
         15: lambda ns: _spectrum_recovered(ns) is None,
+    },
+    "fig3_collapse.ipynb": {
+        # "the solution becomes stationary ... the velocity goes to zero"
+        1: lambda ns: ns["run"].status == "steady" and ns["run"].history["max_speed"][-1] < 1e-5,
+        # "the solvent viscosity does not affect the final state": Oh 0.79 and 3.95 rest on
+        # plateaus 2.3e-4 apart (measured; the adaptive steps' error), bound 4 times that
+        3: lambda ns: abs(ns["slow"].h_min[-1] - ns["run"].h_min[-1]) < 1e-3,
+        # sigma_zz highest inside the thread; sigma_rr positive in the drop, negative in the
+        # thread (measured 0.0158 and -0.0112)
+        5: lambda ns: (ns["z_zz"] < 1.0 and ns["S"][..., 0][ns["drop"]].mean() > 0
+                       > ns["S"][..., 0][ns["thread"]].mean()),
+    },
+    "fig4_5_equilibrium.ipynb": {
+        1: lambda ns: ns["res"].status == "completed" and all(
+            abs(st.volume / st.volume_reference - 1) < 1e-10 for st in ns["res"].states),
+        # Fig. 5 "identical": measured 3.1e-3 in shape (at the junction) and 6.0e-4 in h_min
+        # between 9 x 201 (method I, adaptive) and the 11 x 601 equilibrium; bounds 3 times
+        3: lambda ns: (ns["diff"].max() < 1e-2
+                       and abs(ns["h_run"].min() - ns["eq"].h_min) < 2e-3),
+    },
+    "fig8_methods.ipynb": {
+        # the two methods on one grid and steps: measured 9.1e-5 (elastic liquid, to t = 60)
+        # and 1.6e-5 (Newtonian, to t = 27, h_min 0.093); bounds about 3 times; the solid's
+        # mapping folds at the arrest (t = 12.7)
+        1: lambda ns: (np.abs(np.subtract(*[r.h_min for r in
+                                            ns["runs"]["elastic liquid, Oh = 0.79"]])).max() < 3e-4
+                       and np.abs(np.subtract(*[r.h_min for r in
+                                                ns["runs"]["Newtonian, Oh = 0.79"]])).max() < 5e-5
+                       and ns["solid"].status == "singular-map"),
     },
     "thread.ipynb": {
         1: lambda ns: ns["res"].status == "completed",
