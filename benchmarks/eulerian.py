@@ -415,7 +415,10 @@ def _summary(run, wall):
 
 def _run(material, **kw):
     t0 = time.perf_counter()
-    kw.setdefault("rtol", None)  # fixed steps unless a case asks for adaptive ones
+    # fixed steps and the steady test at 1e-6 unless a case asks otherwise, as this JSON's
+    # parts were made (the library's defaults since: adaptive, steady at 1e-5)
+    kw.setdefault("rtol", None)
+    kw.setdefault("steady_speed", 1e-6)
     run = eu.collapse(material, eps=kw.pop("eps", FIG3["eps"]), **kw)
     return run, _summary(run, time.perf_counter() - t0)
 

@@ -63,7 +63,7 @@ def method1(n_xi, n_eta, t_end, dt, st):
 
     t0 = time.perf_counter()
     run = eu.collapse(jv.OldroydB(G, float("inf"), 0.79), eps=0.05, n_xi=n_xi, n_eta=n_eta,
-                      dt=dt, t_end=t_end, rtol=None)
+                      dt=dt, t_end=t_end, rtol=None, steady_speed=1e-6)
     wall = time.perf_counter() - t0
     s = run.state()
     z, h = np.asarray(s.z[:, -1]), np.asarray(s.h)

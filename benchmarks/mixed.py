@@ -33,8 +33,10 @@ FIG3 = dict(G=0.0119, Oh=0.79, eps=0.05)
 
 
 def run(method, material, **kw):
+    """Both methods with fixed steps and the steady test at 1e-6, as this JSON was made (the
+    library's defaults since: adaptive method I, steady at 1e-5)."""
     fn = jv.collapse_mixed if method == "mixed" else jv.collapse
-    return fn(material, **kw)
+    return fn(material, **{"rtol": None, "steady_speed": 1e-6, **kw})
 
 
 def per_step(method, material, n_xi, n_eta, dt, n_steps):

@@ -356,7 +356,7 @@ def test_fig3_thread_reaches_rest_and_stays_there_to_t_1000(tmp_path):
     mat = jv.OldroydB(0.0119, float("inf"), 0.79)
     ck = tmp_path / "checkpoint.npz"
     kw = dict(eps=0.05, n_xi=201, n_eta=11, dt=0.1, snapshot_every=10**9, rtol=None)
-    run = eu.collapse(mat, t_end=1000.0, checkpoint=ck, **kw)
+    run = eu.collapse(mat, t_end=1000.0, checkpoint=ck, steady_speed=1e-6, **kw)
     assert run.status == "steady", run.message
     t_steady = run.history["t"][-1]
     assert t_steady < 800
