@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from helpers import documented_blocks, fresh_folder, run_block, shell_commands
+from helpers import documented_blocks, documented_files, fresh_folder, run_block, shell_commands
 
 from jaxvisco.cli._main import build_parser
 
@@ -45,8 +45,7 @@ def test_the_readme_is_short_and_opens_with_the_two_commands():
 def test_documented_links_and_images_exist():
     import re
 
-    for path in (ROOT / "README.md", ROOT / "examples" / "README.md",
-                 *sorted((ROOT / "docs").glob("*.md"))):
+    for path in documented_files(ROOT):
         for target in re.findall(r"\]\(([^)#\s]+)\)", path.read_text()):
             if "://" in target:
                 continue

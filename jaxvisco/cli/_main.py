@@ -269,16 +269,16 @@ FLAG = {"G": "--G", "lam": "--lam", "a": "--a", "L": "--L", "alpha": "--alpha", 
         "method": "--method", "model": "--model", "max_steps": "--max-steps",
         "energy_rtol": "--energy-rtol", "max_memory": "--max-memory",
         "output_dt": "--output-dt", "modes": "--modes"}
-# the library's names of the defaults (jaxvisco.thread._defaults) -> this parser's
-ARG_NAMES = {"n_xi": "nxi", "n_eta": "neta"}
-# where method II's defaults differ from method I's (applied to what the user did not give)
-METHOD_DEFAULTS = {"mixed": {ARG_NAMES.get(k, k): v for k, v in MIXED.items()
-                             if EULERIAN[k] != v}}
 # what a resumed run may change: when it stops and how it saves
 RESUME_MAY_CHANGE = ("t_end", "max_steps", "checkpoint_every", "checkpoint_steps",
                      "checkpoint_dt", "max_memory", "cache_dir", "no_compile_cache")
 # library parameter names in messages -> the flag the user typed
 LIBRARY_NAMES = (("eta_s", "--Oh"), ("n_xi", "--nxi"), ("n_eta", "--neta"), ("eps", "--eps"))
+# the library's names (jaxvisco.thread._defaults) -> this parser's attributes
+ARG_NAMES = {name: flag[2:] for name, flag in LIBRARY_NAMES}
+# where method II's defaults differ from method I's (applied to what the user did not give)
+METHOD_DEFAULTS = {"mixed": {ARG_NAMES.get(k, k): v for k, v in MIXED.items()
+                             if EULERIAN[k] != v}}
 
 
 def _as_flags(message: str) -> str:
