@@ -46,6 +46,12 @@ def _built(cls, *fields):
 _SQRT3 = 3.0**0.5
 
 
+def _extensibility(L):
+    """The FENE / Gent extensibility as a parameter, checked: ``L^2 > 3``."""
+    return check("L", as_param(L, "L"), lower=_SQRT3, lower_open=True,
+                 hint=" (FENE extensibility: L^2 > 3)")
+
+
 def _eye():
     return jnp.eye(3, dtype=jnp.float64)
 
@@ -114,10 +120,8 @@ class Gent(AbstractEnergy, strict=True):
 
     def __init__(self, G: ArrayLike, L: ArrayLike):
         self.G = as_param(G, "G")
-        self.L = as_param(L, "L")
         self.G = check("G", self.G, lower=0.0, lower_open=True)
-        self.L = check("L", self.L, lower=_SQRT3, lower_open=True,
-                       hint=" (FENE extensibility: L^2 > 3)")
+        self.L = _extensibility(L)
 
     def __call__(self, A):
         return 0.5 * self.G * (self.L**2 - 3.0) * jnp.log(_fene_factor(jnp.trace(A), self.L))
@@ -171,9 +175,7 @@ class FENEPRelaxation(AbstractRelaxation, strict=True):
     L: Array
 
     def __init__(self, L: ArrayLike):
-        self.L = as_param(L, "L")
-        self.L = check("L", self.L, lower=_SQRT3, lower_open=True,
-                       hint=" (FENE extensibility: L^2 > 3)")
+        self.L = _extensibility(L)
 
     def __call__(self, A):
         return -(_fene_factor(jnp.trace(A), self.L) * A - _eye())
@@ -185,9 +187,7 @@ class FENECRRelaxation(AbstractRelaxation, strict=True):
     L: Array
 
     def __init__(self, L: ArrayLike):
-        self.L = as_param(L, "L")
-        self.L = check("L", self.L, lower=_SQRT3, lower_open=True,
-                       hint=" (FENE extensibility: L^2 > 3)")
+        self.L = _extensibility(L)
 
     def __call__(self, A):
         return -_fene_factor(jnp.trace(A), self.L) * (A - _eye())
@@ -419,9 +419,7 @@ class FENEP(AbstractMaterial, strict=True):
 
     def __init__(self, G, lam, L, eta_s=0.0):
         self.G, self.lam, self.eta_s = _material_params(G, lam, eta_s)
-        self.L = as_param(L, "L")
-        self.L = check("L", self.L, lower=_SQRT3, lower_open=True,
-                       hint=" (FENE extensibility: L^2 > 3)")
+        self.L = _extensibility(L)
 
     @property
     def energy_law(self):
@@ -446,9 +444,7 @@ class FENECR(AbstractMaterial, strict=True):
 
     def __init__(self, G, lam, L, eta_s=0.0):
         self.G, self.lam, self.eta_s = _material_params(G, lam, eta_s)
-        self.L = as_param(L, "L")
-        self.L = check("L", self.L, lower=_SQRT3, lower_open=True,
-                       hint=" (FENE extensibility: L^2 > 3)")
+        self.L = _extensibility(L)
 
     @property
     def energy_law(self):
