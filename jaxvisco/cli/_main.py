@@ -268,7 +268,8 @@ FLAG = {"G": "--G", "lam": "--lam", "a": "--a", "L": "--L", "alpha": "--alpha", 
         "checkpoint_dt": "--checkpoint-dt", "polymer_field": "--polymer-field",
         "method": "--method", "model": "--model", "max_steps": "--max-steps",
         "energy_rtol": "--energy-rtol", "max_memory": "--max-memory",
-        "output_dt": "--output-dt", "modes": "--modes"}
+        "output_dt": "--output-dt", "modes": "--modes", "mesh": "--mesh",
+        "decade_steps": "--decade-steps"}
 # what a resumed run may change: when it stops and how it saves
 RESUME_MAY_CHANGE = ("t_end", "max_steps", "checkpoint_every", "checkpoint_steps",
                      "checkpoint_dt", "max_memory", "cache_dir", "no_compile_cache")
@@ -460,6 +461,11 @@ def _collapse(args) -> int:
     if method == "mixed" and args.polymer_field != "auto":
         raise CLIError("--polymer-field applies to --method eulerian only (method II carries "
                        "the map)")
+    if method == "mixed" and args.mesh != "fixed":
+        raise CLIError("--mesh moving applies to --method eulerian only (method II's current "
+                       "state is the column mapping z = xi)")
+    if args.decade_steps is not None and args.mesh != "moving":
+        raise CLIError("--decade-steps applies to --mesh moving (a thinning thread)")
     if args.model == "newtonian" and args.polymer_field != "auto":
         raise CLIError("--polymer-field does not apply to --model newtonian (no polymer)")
     if args.dt_max is not None and args.rtol is None:
@@ -470,7 +476,7 @@ def _collapse(args) -> int:
             scene = MixedScene(material, n_xi=args.nxi, n_eta=args.neta, eps=args.eps)
         else:
             scene = Scene(material, n_xi=args.nxi, n_eta=args.neta, eps=args.eps,
-                          polymer_field=args.polymer_field)
+                          polymer_field=args.polymer_field, mesh=args.mesh)
     except ValueError as e:
         raise CLIError(_as_flags(str(e))) from None
     bound = args.dt if args.rtol is None else (args.dt_max or _threadrun.DT_MAX)
@@ -496,7 +502,8 @@ def _collapse(args) -> int:
         _write_json(out / "arguments.json", {k: v for k, v in vars(args).items()
                                              if k not in ("func", "resume", "out", "overwrite",
                                                           "_given", "command")})
-        what = (f"modes {args.modes}" if args.modes else f"G = {args.G}, lam = {args.lam}")
+        what = (f"modes {args.modes}" if args.modes else "no polymer"
+                if args.model == "newtonian" else f"G = {args.G}, lam = {args.lam}")
         print(f"jaxvisco collapse ({method}): {args.model}, Oh = {args.Oh}, {what}, "
               f"eps = {args.eps}, grid {args.neta} x {args.nxi}, "
               f"dt = {args.dt}, t_end = {args.t_end}{' (resumed)' if resume else ''}; "
@@ -526,7 +533,9 @@ def _collapse(args) -> int:
             if method == "mixed":
                 run = collapse_mixed(material, **kw)
             else:
-                run = collapse(material, polymer_field=args.polymer_field, **kw)
+                more = {} if args.decade_steps is None else {"decade_steps": args.decade_steps}
+                run = collapse(material, polymer_field=args.polymer_field, mesh=args.mesh,
+                               **more, **kw)
         except ValueError as e:
             raise CLIError(_as_flags(str(e))) from None
         H = run.history
@@ -544,7 +553,10 @@ def _collapse(args) -> int:
                    "Oh": args.Oh, "eps": args.eps, "n_xi": args.nxi, "n_eta": args.neta,
                    "dt": args.dt, "rtol": args.rtol, "t_end": args.t_end,
                    "status": run.status, "reason": run.message,
+                   "mesh": args.mesh,
                    "t_final": float(H["t"][-1]), "h_min_final": float(H["h_min"][-1]),
+                   "pinch_time": _threadrun._number(run.pinch_time),
+                   "neck_points_final": int(H["neck_points"][-1]),
                    "steps": int(len(H["t"]) - 1), "rejected_steps": run.rejected,
                    "wall_time_s": run.wall_time,
                    "volume_drift": float(H["volume"][-1] / H["volume"][0] - 1),
@@ -743,8 +755,16 @@ def _add_collapse(command) -> None:
     c.add_argument("--energy-rtol", type=positive, default=EULERIAN["energy_rtol"],
                    help="stop as unstable when the free energy rises faster than this "
                         "fraction of E(0) per unit time")
-    c.add_argument("--h-break", type=positive, default=EULERIAN["h_break"],
-                   help="breakup threshold on h_min")
+    c.add_argument("--h-break", "--h-stop", type=positive, default=EULERIAN["h_break"],
+                   help="status breakup once h_min falls below this (the summary gives the "
+                        "extrapolated pinch time)")
+    c.add_argument("--mesh", default="fixed", choices=("fixed", "moving"),
+                   help="axial points: fixed and uniform (the Fig. 3 scene), or moving with "
+                        "the thread (equidistributed on its radius and slope: pinch-off; "
+                        "--method eulerian)")
+    c.add_argument("--decade-steps", type=positive, default=None,
+                   help="with --mesh moving: at least this many steps per decade of h_min "
+                        "(default 20)")
     c.add_argument("--checkpoint-every", type=positive, default=EULERIAN["checkpoint_every"],
                    help="seconds of wall time between checkpoints (also at the start, on "
                         "Ctrl-C and at the end)")

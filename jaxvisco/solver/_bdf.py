@@ -346,7 +346,7 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
               reuse_factors: bool = False, reuse_change: float | None = None,
               on_step=None, previous=None, error_weight=None,
               factor: str | None = None, error_scale: str = "state",
-              reference=None, deviation_floor: float = 0.0) -> Run:
+              reference=None, deviation_floor: float = 0.0, dt_limit=None) -> Run:
     """Integrate from ``t0`` to ``t_end`` (see the module docstring).
 
     Newton starts each step from the quadratic extrapolation through the last three accepted
@@ -402,6 +402,8 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
     ``factor`` picks the Jacobian's factorization (:data:`jaxvisco.solver._banded.METHODS`; default
     :func:`factor_method`: on a CPU with two cores and a large band the two-ended block LU,
     whose top and bottom sweeps run side by side).
+    ``dt_limit(t) -> float`` (or None), if given, bounds each step from the accepted states
+    so far (a thinning thread: a number of steps per decade of h_min).
     ``previous`` (a :class:`Stepper`, as ``on_step`` received it) resumes a run mid-way from
     its last state (``u0``, ``g0`` and ``t0`` are then taken from it): the same predictor,
     error scale, step and Jacobian factors as the uninterrupted run had, so that it repeats
@@ -503,6 +505,10 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
             break
         t = t0
         dt = min(dt, t_end - t, dt_max)
+        if dt_limit is not None:
+            bound = dt_limit(t)
+            if bound is not None and bound < dt:
+                dt = max(bound, dt_min)
         a0 = float(bdf2_coefficients(dt, dt_prev, first, xp=np)[0])
         fresh = not (reuse_factors and fac_coef is not None
                      and abs(a0 / dt - fac_coef) <= reuse_change * fac_coef)

@@ -150,6 +150,14 @@ def d2_xi(u: Array, grid: Grid, *, parity: str = "even") -> Array:
     return (-p[4:] + 16 * p[3:-1] - 30 * p[2:-2] + 16 * p[1:-3] - p[:-4]) / (12 * grid.h**2)
 
 
+def d4_xi(u: Array, grid: Grid, *, parity: str = "even") -> Array:
+    """2nd-order centred fourth derivative along xi, on the same five points:
+    ``(u_{i+2} - 4 u_{i+1} + 6 u_i - 4 u_{i-1} + u_{i-2}) / h^4``; times ``h^4`` it is the
+    undivided difference that damps the odd-even mode (which ``d_xi`` does not see)."""
+    p = _pad(u, parity, grid.periodic)
+    return (p[4:] - 4 * p[3:-1] + 6 * p[2:-2] - 4 * p[1:-3] + p[:-4]) / grid.h**4
+
+
 def d_eta(u: Array, grid: Grid) -> Array:
     """Chebyshev first derivative along eta (axis 1)."""
     D1, _ = chebyshev_matrices(grid.n_eta)

@@ -43,13 +43,14 @@ from . import _grid as gr
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Feature:
-    """``phi = xi_op(v[:, cols] @ eta.T)`` with ``v = u`` (or ``u_dot`` when ``rate``), shape
-    (n_xi, m); ``xi`` is 0, 1 or 2 (value, :func:`jaxvisco.solver._grid.d_xi`,
-    :func:`jaxvisco.solver._grid.d2_xi` with ``parity``); ``eta`` (m, len(cols)) defaults to the
-    identity. Output ``i`` sits at eta node ``nodes[i]`` (default ``i``). A ``column``
-    feature has one field column and one value per xi column, shape (n_xi,), seen by every
-    row. With ``pre``, ``v`` is first replaced by ``maps[pre](v)``, a function acting on each
-    entry alone (the maps are given to :func:`evaluate` and :func:`assemble`)."""
+    """``phi = xi_op(v[:, cols] @ eta.T)`` with ``v = u`` (or ``u_dot`` when ``rate``), shape (n_xi,
+    m); ``xi`` is 0, 1, 2 or 4 (value, :func:`jaxvisco.solver._grid.d_xi`,
+    :func:`jaxvisco.solver._grid.d2_xi`, :func:`jaxvisco.solver._grid.d4_xi` with ``parity``);
+    ``eta`` (m, len(cols)) defaults to the identity. Output ``i`` sits at eta node ``nodes[i]``
+    (default ``i``). A ``column`` feature has one field column and one value per xi column,
+    shape (n_xi,), seen by every row. With ``pre``, ``v`` is first replaced by ``maps[pre](v)``,
+    a function acting on each entry alone (the maps are given to :func:`evaluate` and
+    :func:`assemble`)."""
 
     name: str
     cols: tuple
@@ -62,8 +63,8 @@ class Feature:
     pre: str | None = None
 
     def __post_init__(self):
-        if self.xi not in (0, 1, 2):
-            raise ValueError(f"feature {self.name}: xi must be 0, 1 or 2, got {self.xi}")
+        if self.xi not in (0, 1, 2, 4):
+            raise ValueError(f"feature {self.name}: xi must be 0, 1, 2 or 4, got {self.xi}")
         if self.column and (len(self.cols) != 1 or self.eta is not None):
             raise ValueError(f"column feature {self.name} takes one column and no eta matrix")
         if self.pre is not None and self.rate:
@@ -85,6 +86,8 @@ def _xi_op(v, f: Feature, grid: gr.Grid):
         return gr.d_xi(v, grid, parity=f.parity)
     if f.xi == 2:
         return gr.d2_xi(v, grid, parity=f.parity)
+    if f.xi == 4:
+        return gr.d4_xi(v, grid, parity=f.parity)
     return v
 
 
@@ -105,14 +108,15 @@ def evaluate(features, u_dot, u, grid: gr.Grid, maps=None) -> dict:
 
 @functools.lru_cache(maxsize=16)
 def _xi_matrices(n: int, length: float, periodic: bool) -> dict:
-    """The first and second xi derivatives of every parity as (n, n) matrices: the grid's own
-    functions applied to the identity, compiled as one function (op by op, each operation
+    """The first, second and fourth xi derivatives of every parity as (n, n) matrices: the
+    grid's own functions applied to the identity, compiled as one function (op by op, each operation
     would compile on its own while the step is traced)."""
     grid = gr.Grid(n, 3, length=length, periodic=periodic)
 
+    op = {1: gr.d_xi, 2: gr.d2_xi, 4: gr.d4_xi}
+
     def ops(eye):
-        return {(o, p): (gr.d_xi if o == 1 else gr.d2_xi)(eye, grid, parity=p)
-                for o in (1, 2) for p in gr.PARITIES}
+        return {(o, p): op[o](eye, grid, parity=p) for o in op for p in gr.PARITIES}
 
     with jax.ensure_compile_time_eval():
         out = jax.jit(ops)(np.eye(n))

@@ -36,12 +36,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._config import ensure_x64
+from .._status import RunStatus
 from .._validate import _concrete, check
 from ..materials._kinematics import slip_velocity_gradient
 from ..materials._material import AbstractMaterial, MultiMode, Newtonian
 from ..solver import _bdf
 from ..solver import _grid as gr
 from ..solver import _local as lc
+from . import _mesh
 from ._axisym import (
     Thread,
     components,
@@ -66,6 +68,14 @@ from ._threadrun import (
 )
 
 __all__ = ["HISTORY", "Collapse", "Scene", "collapse", "collapse_fixed"]
+
+# method I's history: the shared columns and the steepest surface slope (a graph mapping
+# r = h(z) eta cannot follow an interface that overturns)
+EULERIAN_HISTORY = HISTORY + ("slope_max",)
+
+# the run options a moving mesh turns on unless given (see :func:`collapse`): a thinning
+# thread is followed in steps of equal ln h_min, and stops when its neck is under-resolved
+MOVING_RUN = {"decade_steps": 20.0, "min_neck_points": 5}
 
 
 class Scene(eqx.Module, strict=True):
@@ -93,9 +103,12 @@ class Scene(eqx.Module, strict=True):
     labels: bool = eqx.field(static=True)
     upper: bool = eqx.field(static=True)
     n_modes: int = eqx.field(static=True)
+    mesh: _mesh.MovingMesh | None = eqx.field(static=True)
 
     def __init__(self, material: AbstractMaterial | MultiMode, *, n_xi: int = 301,
-                 n_eta: int = 11, eps: float = 0.05, polymer_field: str = "auto"):
+                 n_eta: int = 11, eps: float = 0.05, polymer_field: str = "auto",
+                 mesh="fixed"):
+        self.mesh = _mesh.mesh_of(mesh)
         if isinstance(material, MultiMode):
             self._multi_mode(material, n_xi, n_eta, eps, polymer_field)
             return
@@ -153,9 +166,14 @@ class Scene(eqx.Module, strict=True):
         return 2 if self.labels else 4 * self.n_modes if self.polymer else 0
 
     @property
+    def n_mesh(self) -> int:
+        """Mesh unknowns per column: the position and the monitor of a moving mesh, or none."""
+        return 0 if self.mesh is None else 2
+
+    @property
     def block(self) -> int:
         ne = self.grid.n_eta
-        return 3 * ne - 1 + self.n_polymer * ne
+        return 3 * ne - 1 + self.n_mesh + self.n_polymer * ne
 
     def split(self, u):
         """``(u_r, u_z, p, h, P)`` with the polymer field ``P`` (n_xi, n_eta, k): ``A``
@@ -165,11 +183,20 @@ class Scene(eqx.Module, strict=True):
         h = u[:, 3 * ne - 2]
         P = None
         if self.polymer:
-            P = u[:, 3 * ne - 1:].reshape(u.shape[0], self.n_polymer, ne).transpose(0, 2, 1)
+            P = u[:, 3 * ne - 1 + self.n_mesh:].reshape(u.shape[0], self.n_polymer,
+                                                         ne).transpose(0, 2, 1)
         return ur, uz, p, h, P
 
-    def join(self, ur, uz, p, h, P=None):
+    def axial(self, u):
+        """The axial position of every xi line, (n_xi,): the moving mesh's unknown, or xi."""
+        if self.mesh is None:
+            return jnp.asarray(self.grid.xi) if isinstance(u, jax.Array) else self.grid.xi
+        return u[:, 3 * self.grid.n_eta - 1]
+
+    def join(self, ur, uz, p, h, P=None, mesh=None):
         parts = [ur, uz, p, h[:, None]]
+        if self.mesh is not None:
+            parts += [mesh[0][:, None], mesh[1][:, None]]
         if self.polymer:
             parts.append(P.transpose(0, 2, 1).reshape(P.shape[0], -1))
         return jnp.concatenate(parts, axis=1)
@@ -192,18 +219,30 @@ class Scene(eqx.Module, strict=True):
 def _initial_state(scene: Scene, eps):
     grid = scene.grid
     nx, ne = grid.n_xi, grid.n_eta
-    h = 1 - eps * jnp.cos(jnp.asarray(grid.xi) / 2)
     z = jnp.zeros((nx, ne))
-    kappa = graph_curvature(h, gr.d_xi(h, grid), gr.d2_xi(h, grid))
+    mesh = None
+    if scene.mesh is None:
+        zm = jnp.asarray(grid.xi)
+        h = 1 - eps * jnp.cos(zm / 2)
+        kappa = graph_curvature(h, gr.d_xi(h, grid), gr.d2_xi(h, grid))
+    else:
+        def shape(zq):
+            return (1 - eps * jnp.cos(zq / 2), 0.5 * eps * jnp.sin(zq / 2),
+                    0.25 * eps * jnp.cos(zq / 2))
+
+        zm, M, _ = _mesh.initial_mesh(scene.mesh, grid, shape)
+        h, hz, hzz = shape(zm)
+        kappa = graph_curvature(h, hz, hzz)  # exact: the surface is known as a function of z
+        mesh = (zm, M)
     p = jnp.broadcast_to(kappa[:, None], (nx, ne - 2))
     P = None
     if scene.labels:
-        XI, ETA = (jnp.asarray(a) for a in grid.mesh())
-        P = jnp.stack([h[:, None] * ETA, XI], -1)
+        ETA = jnp.asarray(grid.mesh()[1])
+        P = jnp.stack([h[:, None] * ETA, jnp.broadcast_to(zm[:, None], (nx, ne))], -1)
     elif scene.polymer:
         P = jnp.broadcast_to(jnp.asarray([1.0, 0.0, 1.0, 1.0] * scene.n_modes),
                              (nx, ne, 4 * scene.n_modes))
-    return scene.join(z, z, p, h, P)
+    return scene.join(z, z, p, h, P, mesh)
 
 
 @eqx.filter_jit
@@ -213,12 +252,14 @@ def _conformation(scene: Scene, u):
         return P if P is None or scene.n_modes == 1 else P.reshape(*P.shape[:2],
                                                                    scene.n_modes, 4)
     grid = scene.grid
-    hx = gr.d_xi(h, grid, parity="even")
+    zx = 1.0 if scene.mesh is None else gr.d_xi(scene.axial(u), grid, parity="odd")
+    hx = gr.d_xi(h, grid, parity="even") / zx
     R, Z = P[..., 0], P[..., 1]
     bc = lambda a: jnp.broadcast_to(a, R.shape)
     eta = bc(jnp.asarray(grid.eta)[None, :])
-    q = (R, gr.d_xi(R, grid, parity="even"), gr.d_eta(R, grid),
-         gr.d_xi(Z, grid, parity="odd"), gr.d_eta(Z, grid), bc(h[:, None]),
+    zb = zx if scene.mesh is None else zx[:, None]
+    q = (R, gr.d_xi(R, grid, parity="even") / zb, gr.d_eta(R, grid),
+         gr.d_xi(Z, grid, parity="odd") / zb, gr.d_eta(Z, grid), bc(h[:, None]),
          bc(hx[:, None]), eta)
     fn = lambda *q: components(_label_conformation(*q, upper=scene.upper))
     return jax.vmap(jax.vmap(fn))(*q)
@@ -263,7 +304,8 @@ def make_local(scene: Scene):
         return [F(""), F("_x", xi=1), F("_e", eta=D1), F("_xx", xi=2), F("_xe", xi=1, eta=D1),
                 F("_ee", eta=D2)]
 
-    P0 = 3 * ne - 1
+    moving = scene.mesh is not None
+    P0 = 3 * ne - 1 + scene.n_mesh
     feats = (derivatives("ur", block(0), "even") + derivatives("uz", block(ne), "odd")
              + [lc.Feature("ur_t", block(0), rate=True), lc.Feature("uz_t", block(ne), rate=True)])
     pc = tuple(range(2 * ne, 3 * ne - 2))
@@ -274,6 +316,9 @@ def make_local(scene: Scene):
     feats += [lc.Feature("h", hc, column=True), lc.Feature("h_x", hc, xi=1, column=True),
               lc.Feature("h_xx", hc, xi=2, column=True),
               lc.Feature("h_t", hc, rate=True, column=True)]
+    if moving:
+        feats += _mesh.features(3 * ne - 1, 3 * ne)
+        feats.append(lc.Feature("h_xxxx", hc, xi=4, column=True))
     if labels:
         for c, (f, par) in enumerate((("R", "even"), ("Z", "odd"))):
             feats += derivatives(f, block(P0 + c * ne), par)
@@ -287,7 +332,7 @@ def make_local(scene: Scene):
                           lc.Feature(n + "_e", cols, eta=D1),
                           lc.Feature(n + "_t", cols, rate=True)]
     row_nodes = np.concatenate([np.arange(ne), np.arange(ne), np.arange(1, ne - 1), [S]]
-                               + [np.arange(ne)] * scene.n_polymer)
+                               + [[S]] * scene.n_mesh + [np.arange(ne)] * scene.n_polymer)
 
     def stress(q, k, material):
         """Total stress (rr, rz, zz, tt) at a node from local values
@@ -309,7 +354,16 @@ def make_local(scene: Scene):
         return components(T)
 
     def local(d, t, material):
+        raw = d
+        if moving:  # z derivatives at fixed eta on the mapping z = Z(xi) (see _mesh)
+            d = _mesh.to_physical(
+                d, d["zm_x"], d["zm_xx"], columns=("h",),
+                fields=("ur", "uz") + (("R", "Z") if labels else ()),
+                values=("p",) + tuple(a_name(m, c) for m in range(n_modes) for c in range(4)
+                                      if polymer and not labels))
         ur, uz, p, h = d["ur"], d["uz"], d["p"], d["h"]
+        # the velocity that advects, relative to the mesh lines (ALE)
+        w = uz - d["zm_t"][:, None] if moving else uz
         urt, uzt, ht = d["ur_t"], d["uz_t"], d["h_t"]
         hx, hxx = d["h_x"], d["h_xx"]
         hb = h[:, None]
@@ -322,7 +376,7 @@ def make_local(scene: Scene):
             mapping (trailing component axes broadcast)."""
             x = lambda a: a.reshape(a.shape + (1,) * (f_e.ndim - 2))
             mesh, sv = x(eta[None, :] * htb / hb), x(s)
-            return f_t - mesh * f_e + x(ur) * f_e / x(hb) + x(uz) * (f_x - sv * f_e)
+            return f_t - mesh * f_e + x(ur) * f_e / x(hb) + x(w) * (f_x - sv * f_e)
 
         # ---- momentum and continuity at interior nodes
         bc = lambda a: jnp.broadcast_to(a, (nx, ne))[:, I]
@@ -374,12 +428,18 @@ def make_local(scene: Scene):
         nvec, tvec, kappa = surface_frame(h, hx, hxx, 1.0, 0.0)
         normal, tangential = traction_balance(Ts[:, 0], Ts[:, 1], Ts[:, 1], Ts[:, 2], nvec,
                                               tvec, kappa)
-        kinematic = ht + uz[:, S] * hx - ur[:, S]
+        kinematic = ht + w[:, S] * hx - ur[:, S]
+        if moving:
+            kinematic = kinematic + _mesh.upwinding(scene.mesh, d["h_xxxx"], w[:, S],
+                                                    raw["zm_x"], grid)
 
         R_ur = jnp.concatenate([ur[:, :1], mom_r, normal[:, None]], axis=1)
         R_uz = jnp.concatenate([d["uz_e"][:, :1], mom_z, tangential[:, None]], axis=1)
         R_uz = jnp.where(end[:, None], uz, R_uz)
         parts = [R_ur, R_uz, cont, kinematic[:, None]]
+        if moving:
+            m = scene.mesh.monitor(h, hx, hxx)
+            parts += [r[:, None] for r in _mesh.rows(scene.mesh, raw, grid, m)]
 
         # ---- labels at every node: DX/Dt = 0 (on the surface the advection is tangential)
         if labels:
@@ -464,10 +524,14 @@ def diagnostics(scene: Scene, u, material) -> dict:
     ur, uz, p, h, A = scene.split(u)
     eta = jnp.asarray(grid.eta)[None, :]
     hb = h[:, None]
-    hx = gr.d_xi(h, grid, parity="even")
-    wx = jnp.asarray(gr.xi_weights(grid))
-    dV = lambda f: volume_integral(f, hb * eta, hb, grid)  # noqa: E731
-    ur_x, uz_x = gr.d_xi(ur, grid, parity="even"), gr.d_xi(uz, grid, parity="odd")
+    # the moving mesh's stretch dz/dxi (1 on the fixed mesh): integrals over z, derivatives d/dz
+    zx = 1.0 if scene.mesh is None else gr.d_xi(scene.axial(u), grid, parity="odd")
+    zb = zx if scene.mesh is None else zx[:, None]
+    hx = gr.d_xi(h, grid, parity="even") / zx
+    wx = jnp.asarray(gr.xi_weights(grid)) * zx
+    dV = lambda f: volume_integral(f * zb, hb * eta, hb, grid)  # noqa: E731
+    ur_x = gr.d_xi(ur, grid, parity="even") / zb
+    uz_x = gr.d_xi(uz, grid, parity="odd") / zb
     ur_e, uz_e = gr.d_eta(ur, grid), gr.d_eta(uz, grid)
     nx, ne = ur.shape
     L = jax.vmap(jax.vmap(graph_gradient))(ur, ur_x, ur_e, uz_x, uz_e,
@@ -483,6 +547,8 @@ def diagnostics(scene: Scene, u, material) -> dict:
         "viscous_dissipation": dV(2 * material.eta_s * jnp.sum(D * D, axis=(-2, -1))),
         "elastic": jnp.asarray(0.0), "polymer_dissipation": jnp.asarray(0.0),
         "max_speed": jnp.max(jnp.sqrt(ur**2 + uz**2)),
+        "neck_points": _mesh.neck_points(h),
+        "slope_max": jnp.max(jnp.abs(hx)),
     }
     if scene.polymer:
         At = tensor(scene.conformation(u))
@@ -521,9 +587,10 @@ def thread_state(scene: Scene, u) -> ThreadState:
     """The named fields of the unknown vector ``u`` of ``scene``."""
     ur, uz, p, h, P = scene.split(np.asarray(u))  # numpy: no compilation per slice
     A = scene.conformation(u)
-    XI, ETA = scene.grid.mesh()
+    _, ETA = scene.grid.mesh()
+    Z = np.broadcast_to(np.asarray(scene.axial(np.asarray(u)))[:, None], ETA.shape)
     return ThreadState(h=h, u_r=ur, u_z=uz, p=p, A=None if A is None else np.asarray(A),
-                       labels=P if scene.labels else None, r=h[:, None] * ETA, z=XI)
+                       labels=P if scene.labels else None, r=h[:, None] * ETA, z=Z)
 
 
 ASSEMBLIES = ("chain", "colouring")
@@ -556,7 +623,8 @@ def collapse(material: AbstractMaterial | MultiMode, *, eps: float = _D["eps"],
              reuse_factors: bool = True, checkpoint=None,
              checkpoint_every: float = _D["checkpoint_every"], resume=None,
              progress=None, polymer_field: str = "auto",
-             assembly: str = "chain", **run_options) -> Collapse:
+             assembly: str = "chain", mesh="fixed", max_slope: float = 50.0,
+             **run_options) -> Collapse:
     """Run the thread scene from rest (eq. h0) with ``material`` (``eta_s`` is Oh; a
     :class:`jaxvisco.MultiMode` carries one conformation tensor per mode, whose stresses add).
 
@@ -600,20 +668,39 @@ def collapse(material: AbstractMaterial | MultiMode, *, eps: float = _D["eps"],
     or the conformation tensor for an elastic polymer (see :class:`Scene`; default: labels
     wherever they apply). ``assembly`` chooses how the Jacobian is built (see
     :func:`Residual`).
+
+    ``mesh`` places the xi lines: ``"fixed"`` (the default: uniform in z, what the Fig. 3
+    scene, the growth rates and the stored references use) or ``"moving"`` (the axial
+    positions become unknowns equidistributing a monitor of the surface, see
+    :mod:`jaxvisco.thread._mesh`; or a :class:`jaxvisco.thread._mesh.MovingMesh` with its
+    parameters), for a thread that thins towards pinch-off. A moving mesh also turns on, unless
+    given, ``decade_steps = 20`` (steps per decade of h_min) and ``min_neck_points = 5``
+    (points in the neck, see :func:`jaxvisco.thread._threadrun.drive`), and its kinematic
+    condition is upwind-biased (:func:`jaxvisco.thread._mesh.upwinding`). Any run stops with
+    status ``singular-map`` when the surface slope ``|dh/dz|`` exceeds ``max_slope``: the
+    interface is overturning, which the graph mapping cannot follow.
     """
     ensure_x64()
     check_run_options(collapse, run_options, {
         "method": "collapse is method I; method II is jaxvisco.collapse_mixed"})
     for name, v in (("dt", dt), ("t_end", t_end), ("h_break", h_break), ("atol", atol),
-                    ("rtol", rtol), ("dt_max", dt_max)):
+                    ("rtol", rtol), ("dt_max", dt_max), ("max_slope", max_slope)):
         if v is not None:
             check(name, v, lower=0.0, lower_open=True)
-    scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=eps, polymer_field=polymer_field)
+    overturn = [(lambda H: H["slope_max"][-1] > max_slope, RunStatus.SINGULAR_MAP,
+                 lambda t: f"the surface is overturning at t = {t:.6g} (|dh/dz| > "
+                           f"max_slope = {max_slope:g}): the mapping r = h(z) eta cannot "
+                           f"follow an interface that is no longer a graph over z")]
+    scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=eps, polymer_field=polymer_field,
+                  mesh=mesh)
+    if scene.mesh is not None:
+        run_options = {**MOVING_RUN, **run_options}
     structure = scene.structure()
     return drive(Residual(scene, assembly=assembly), scene.initial_state(), material,
                  diagnostics=lambda u, m: _diagnostics(structure, u, m),
                  describe=lambda u, hist: _diagnosis(scene, u, material, hist),
-                 block=scene.block, dt=dt, t_end=t_end, dt_min=dt_min, dt_max=dt_max,
+                 block=scene.block, columns=EULERIAN_HISTORY, events=overturn,
+                 dt=dt, t_end=t_end, dt_min=dt_min, dt_max=dt_max,
                  rtol=rtol, atol=atol, h_break=h_break, steady_speed=steady_speed,
                  snapshot_every=snapshot_every, newton=newton, reuse_factors=reuse_factors,
                  checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume,
@@ -627,7 +714,7 @@ def _diagnosis(scene: Scene, u, material, hist) -> str:
     text, rate = pinch_text(hist)
     h = np.asarray(hist["h_min"])
     ur, uz, _, hs, A = scene.split(jnp.asarray(u))
-    xi = scene.grid.xi
+    xi = np.asarray(scene.axial(np.asarray(u)))
     speed = np.asarray(jnp.sqrt(ur**2 + uz**2))
     i = np.unravel_index(np.argmax(speed), speed.shape)[0]
     parts = [f"{text} at z = {xi[int(np.argmin(np.asarray(hs)))]:.3g}, changing at "

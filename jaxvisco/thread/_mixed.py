@@ -419,6 +419,8 @@ def diagnostics(scene: MixedScene, u, args) -> dict:
         "viscous_dissipation": dV(2 * material.eta_s * jnp.sum(D * D, axis=(-2, -1))),
         "elastic": jnp.asarray(0.0), "polymer_dissipation": jnp.asarray(0.0),
         "max_speed": jnp.max(jnp.sqrt(d["vr"] ** 2 + d["vz"] ** 2)),
+        "neck_points": jnp.sum(h < 2 * jnp.min(h)),
+        "slope_max": jnp.max(jnp.abs(hx)),
         "mesh_jacobian_min": jnp.min(d["r_e"]),
         "reference_jacobian_min": jnp.min(d["R_e"]),
         "mesh_skew_max": jnp.max(jnp.abs(d["r_x"]) / jnp.abs(d["r_e"])),

@@ -32,8 +32,8 @@ from ..solver import _bdf
 from ._defaults import DRIVE
 
 HISTORY = ("t", "h_min", "h_neck", "h_bulge", "volume", "kinetic", "elastic", "surface",
-           "viscous_dissipation", "polymer_dissipation", "max_speed", "newton_iterations",
-           "factorizations", "dt")
+           "viscous_dissipation", "polymer_dissipation", "max_speed", "neck_points",
+           "newton_iterations", "factorizations", "dt")
 # the history's columns of the time stepping itself, not of a state (absent from ``output``)
 SOLVER_COLUMNS = ("newton_iterations", "factorizations", "dt")
 
@@ -122,6 +122,14 @@ class Collapse(eqx.Module, strict=True):
     def h_min(self) -> np.ndarray:
         """The thinnest radius at each accepted time (``history["h_min"]``)."""
         return self.history["h_min"]
+
+    @property
+    def pinch_time(self) -> float:
+        """The breakup time extrapolated from the last two accepted states (NaN unless the
+        run ended in ``breakup``): see :func:`pinch_time`."""
+        if self.status != RunStatus.BREAKUP:
+            return float("nan")
+        return pinch_time(self.history)
 
 
 class _Stop(Exception):
@@ -286,7 +294,7 @@ def _resumed(resume, record, shape, t_end, rtol, columns, output_columns):
 # the options of :func:`drive` a method passes through (``collapse(..., **run_options)``)
 RUN_OPTIONS = ("checkpoint_steps", "checkpoint_dt", "history_file", "steady_window",
                "integrator", "energy_rtol", "max_steps", "handle_signals", "error_scale",
-               "output_dt", "quiet")
+               "output_dt", "quiet", "decade_steps", "min_neck_points")
 
 # the step programs this process has compiled (or loaded): (residual, adaptive)
 _ANNOUNCED: set = set()
@@ -341,7 +349,8 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
           handle_signals: bool = False, progress=None, events=(), scene=None, quiet=False,
           material=None, integrator: dict | None = None, error_weight=None,
           error_scale: str = "deviation", output_dt: float | None = None,
-          reference=None) -> Collapse:
+          reference=None, decade_steps: float | None = None,
+          min_neck_points: int | None = None) -> Collapse:
     """Integrate ``residual`` from ``u_init`` with :func:`jaxvisco.solver._bdf.integrate` and keep
     everything a user needs of the run (see :func:`jaxvisco.collapse` for the options).
 
@@ -359,6 +368,13 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
     time-step error estimate (a method's algebraic unknowns get 0); ``error_scale`` (see
     :func:`jaxvisco.solver._bdf.integrate`) measures it against the deviation from the initial
     state by default, so that a small perturbation is followed to ``rtol`` of its own size.
+    ``decade_steps`` bounds the step so that ``h_min`` falls by at most a decade in that many
+    steps (``dt <= ln 10 / (decade_steps |d ln h_min / dt|)``, the rate from the last two
+    accepted states): a thinning thread approaches its singularity in steps of equal
+    ``ln(t_p - t)``, whatever the error estimate says of the states so far.
+    ``min_neck_points`` stops the run (status ``failed``) when fewer axial points than that
+    lie in the neck (``h < 2 h_min``, the history's ``neck_points``): the state is no longer
+    resolved, and the step to it is not kept.
     The checkpoint holds the step controller's whole state (:class:`jaxvisco.solver._bdf.Stepper`):
     a resumed run, fixed or adaptive, repeats the uninterrupted one step for step. With
     ``output_dt`` the run also records ``output``: the history's diagnostics at
@@ -392,6 +408,10 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
     atol = ATOL[error_scale] if atol is None else atol
     if output_dt is not None:
         check("output_dt", output_dt, lower=0.0, lower_open=True)
+    if decade_steps is not None:
+        check("decade_steps", decade_steps, lower=0.0, lower_open=True)
+    if min_neck_points is not None:
+        check("min_neck_points", min_neck_points, lower=1)
     for name, v in (("checkpoint_steps", checkpoint_steps), ("checkpoint_dt", checkpoint_dt),
                     ("energy_rtol", energy_rtol)):
         if v is not None:
@@ -403,7 +423,8 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
                         sort_keys=True), reuse_factors=reuse_factors,
                         **({"integrator": json.dumps(integrator, sort_keys=True)}
                            if integrator else {}),
-                        snapshot_every=int(snapshot_every), error_scale=error_scale)
+                        snapshot_every=int(snapshot_every), error_scale=error_scale,
+                        decade_steps=decade_steps, min_neck_points=min_neck_points)
     hist = {k: [] for k in columns}
     output_columns = [k for k in columns if k not in SOLVER_COLUMNS]
     previous, t0, dt_first = None, 0.0, dt
@@ -486,6 +507,14 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
                                  f"{e_ref:.4g}) in the step to t = {t:.6g}: the discretisation "
                                  f"is going unstable, and that step was not kept")
                 return
+        if min_neck_points is not None and row["neck_points"] < min_neck_points \
+                and row["h_min"] < hist["h_min"][0]:
+            state["stop"] = (RunStatus.FAILED,
+                             f"only {row['neck_points']:.0f} axial points in the neck (h < 2 "
+                             f"h_min, h_min = {row['h_min']:.3g}) at t = {t:.6g}, fewer than "
+                             f"min_neck_points = {min_neck_points}: the neck is no longer "
+                             f"resolved, and that step was not kept")
+            return
         for k in columns:
             hist[k].append(row[k])
         if writer is not None:
@@ -524,7 +553,8 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
                 and max(v) > 100 * steady_speed)
 
     stops = [(lambda H: H["h_min"][-1] < h_break, RunStatus.BREAKUP,
-              lambda t: f"h_min < {h_break} at t = {t:.6g}"),
+              lambda t: f"h_min < {h_break} at t = {t:.6g} (extrapolated pinch time "
+                        f"{pinch_time(hist):.6g})"),
              (steady, RunStatus.STEADY,
               lambda t: f"max speed < {steady_speed} since t = "
                         f"{hist['t'][state['below_since']]:.6g} (window {steady_window:g}) "
@@ -554,6 +584,13 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
     # chord Newton inside a step, starting from the last step's factors; no implicit-function
     # step (a run of the driver is not differentiated)
     newton = {"chord": True, "implicit": False, **(newton or {})}
+    def dt_limit(t):
+        if decade_steps is None or len(hist["t"]) < 2:
+            return None
+        (ta, tb), (ha, hb) = hist["t"][-2:], hist["h_min"][-2:]
+        rate = abs(math.log(hb / ha)) / (tb - ta) if tb > ta and ha > 0 and hb > 0 else 0.0
+        return math.log(10) / (decade_steps * rate) if rate > 0 else None
+
     try:
         run = _bdf.integrate(residual, u_init, jnp.zeros((0,)), args, t0=t0, t_end=t_end,
                              dt0=dt_first, dt_min=dt * 1e-3 if dt_min is None else dt_min,
@@ -562,7 +599,7 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
                              previous=previous, max_steps=max_steps,
                              error_weight=None if error_weight is None else
                              jnp.asarray(error_weight), error_scale=error_scale,
-                             deviation_floor=floor, **(integrator or {}))
+                             deviation_floor=floor, dt_limit=dt_limit, **(integrator or {}))
     except KeyboardInterrupt:
         save()
         raise
@@ -591,6 +628,17 @@ def drive(residual, u_init, args, *, diagnostics, describe, block: int, columns=
                     columns=tuple(columns), record=record,
                     output=None if output_dt is None else
                     {k: np.asarray(v, float) for k, v in output.items()})
+
+
+def pinch_time(hist) -> float:
+    """``t + h_min / |dh_min/dt|`` at the last accepted state, the rate from the last two:
+    the time at which ``h_min`` reaches 0 if it keeps thinning linearly, as the viscous
+    similarity solutions do (``h_min = c (t_p - t)``, Papageorgiou 1995, Eggers 1993)."""
+    t, h = np.asarray(hist["t"], float), np.asarray(hist["h_min"], float)
+    if len(t) < 2 or not h[-1] < h[-2]:
+        return float("nan")
+    rate = (h[-2] - h[-1]) / (t[-1] - t[-2])
+    return float(t[-1] + h[-1] / rate)
 
 
 def pinch_text(hist) -> tuple[str, float]:

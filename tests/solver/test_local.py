@@ -22,7 +22,7 @@ NE = 5
 
 def synthetic_form():
     """Fields a (every node, odd), b (interior nodes, even) and a column unknown h; features
-    of every kind (xi orders 0-2, both parities, eta matrices, a node subset, an
+    of every kind (xi orders 0-2 and 4, both parities, eta matrices, a node subset, an
     interpolation to the surface, column features, rates); rows on every node kind."""
     D1, D2 = gr.chebyshev_matrices(NE)
     Dp, Ep = interior_matrices(NE)
@@ -36,16 +36,19 @@ def synthetic_form():
              F("b", B, nodes=inner), F("b_x", B, xi=1, nodes=inner),
              F("b_e", B, eta=Dp, nodes=inner), F("b_s", B, eta=Ep[S:S + 1], nodes=(S,)),
              F("h", H, column=True), F("h_x", H, xi=1, column=True),
-             F("h_xx", H, xi=2, column=True), F("h_t", H, rate=True, column=True)]
+             F("h_xx", H, xi=2, column=True), F("h_t", H, rate=True, column=True),
+             F("h_xxxx", H, xi=4, column=True), F("a_xxxx", A, xi=4, parity="odd")]
     rows = np.concatenate([np.arange(NE), np.arange(1, NE - 1), [S]])
 
     def local(d):
         h = d["h"][:, None]
         ra = (d["a_t"] + jnp.sin(d["a"]) * d["a_x"] + d["a_xx"] / (1.5 + h**2)
+              + 0.01 * d["a_xxxx"] * h
               + d["a_e"] * d["a_xe"] + 0.3 * d["a_ee"] * d["h_x"][:, None])
         I = slice(1, NE - 1)
         rb = d["b"] ** 2 * d["b_x"] + jnp.exp(0.2 * d["b_e"]) * d["a"][:, I] + d["a_x"][:, I]
         rh = (d["h_t"] + d["h_xx"] * d["b_s"][:, 0] + jnp.cos(d["h"]) * d["a"][:, S]
+              + 0.01 * d["h_xxxx"] * d["h"] ** 2
               + d["a_e"][:, S] * d["h_x"])
         return jnp.concatenate([ra, rb, rh[:, None]], axis=1)
 
@@ -112,7 +115,7 @@ def test_a_residual_that_is_not_nodewise_is_not_assembled_right():
 
 
 def test_feature_checks():
-    with pytest.raises(ValueError, match="xi must be 0, 1 or 2"):
+    with pytest.raises(ValueError, match="xi must be 0, 1, 2 or 4"):
         lc.Feature("f", (0, 1), xi=3)
     with pytest.raises(ValueError, match="column feature"):
         lc.Feature("f", (0, 1), column=True)
@@ -136,12 +139,16 @@ SCENES = {
     "Johnson-Segalman a = 0.9": (jv.JohnsonSegalman(0.1, float("inf"), 0.9, 0.79), {}),
     "finite lam": (jv.OldroydB(0.1, 5.0, 0.79), {}),
     "FENE-P, Oh = 0": (jv.FENEP(0.1, 5.0, 50.0, 0.0), {}),
+    "newtonian, moving mesh": (jv.Newtonian(0.79), {"mesh": "moving"}),
+    "labels, moving mesh": (jv.OldroydB(0.1, float("inf"), 0.79), {"mesh": "moving"}),
+    "Johnson-Segalman a = 0.9, moving mesh": (jv.JohnsonSegalman(0.1, float("inf"), 0.9, 0.79),
+                                              {"mesh": "moving"}),
 }
 
 
 # the default run covers the main job's scene (labels); the rest are slow (each compiles its
 # residual, its chain-rule Jacobian and a dense jacfwd: 20-35 s on 2 cores)
-DEFAULT = ("labels (Oldroyd-B, lam = inf)",)
+DEFAULT = ("labels (Oldroyd-B, lam = inf)", "newtonian, moving mesh")
 
 
 @pytest.mark.parametrize("name", [n if n in DEFAULT else pytest.param(n, marks=pytest.mark.slow)
