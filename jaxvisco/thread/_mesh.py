@@ -19,14 +19,23 @@ Contract:
     factor ``exp(1/s)`` (1.65 at the default ``s = 2``) however sharp ``m`` is.
 
 - The raw monitor, a function of the surface ``r = h(z)`` at each column:
-  ``m = sqrt(1 + h_z^2) + alpha h^(-q) + beta (kappa_2^2 + 1)^(1/4)``, with
-  ``kappa_2 = -h_zz / (1 + h_z^2)^(3/2)`` the meridional curvature. The arc length spreads the
-  points along steep surfaces; ``h^(-q)`` gathers them where the thread is thin: on a neck of
-  radius ``h`` and length ``l_z`` it holds ``~ l_z h^(-q)`` of the ``N`` points, a fixed share
-  for the viscous-inertial similarity solution (``l_z ~ h^(1/2)``, Eggers 1993) at the default
-  ``q = 1/2``, a growing one for the Stokes solution (``l_z ~ h^0.175``, Papageorgiou 1995);
-  ``q = 1`` keeps a fixed number of points per radius instead. The curvature term resolves
-  the thread/drop corner (``sqrt|kappa_2|`` for a sharp corner, ``beta`` for a flat one).
+  ``m = sqrt(1 + h_z^2) + alpha h^(-q) + beta (kappa_2^2 + 1)^(1/4)
+  + gamma sqrt((h_z/h)^2 + 1)``, with ``kappa_2 = -h_zz / (1 + h_z^2)^(3/2)`` the meridional
+  curvature; defaults ``q = 1/2``, ``alpha = 1``, ``beta = 1/2``, ``gamma = 1``, ``s = 2``.
+  The arc length spreads the points along steep surfaces; ``h^(-q)`` gathers them where the
+  thread is thin: on a neck of radius ``h`` and length ``l_z`` it holds ``~ l_z h^(-q)`` of the
+  points, a fixed share for the viscous-inertial similarity solution (``l_z ~ h^(1/2)``,
+  Eggers 1993) at ``q = 1/2``, a growing one for the Stokes solution (``l_z ~ h^0.175``,
+  Papageorgiou 1995); ``q = 1`` keeps a fixed number of points per radius instead. The slope
+  of ``ln h`` puts points where the radius changes by a factor, not along a long uniform
+  thread: across a similarity neck ``int |h_z|/h dz`` is the same at every scale, so the neck
+  keeps its points as it shrinks (without it, 1/h alone sends them to the whole thin thread
+  and the thread/drop junction, where a Newtonian bridge at Oh = 0.79 pinches, is left with
+  one; ``benchmarks/pinch.py``). The curvature term resolves the thread/drop corner
+  (``sqrt|kappa_2|`` for a sharp corner, ``beta`` for a flat one).
+- The kinematic condition of method I on a moving mesh is upwind-biased
+  (:func:`upwinding`): the centred FD4 advection does not see the odd-even mode of h, which
+  grows in the steep junction of a pinching bridge on either mesh.
 - Chain rule on the mapping ``z = Z(xi)``: ``f_z = f_xi / Z_xi``,
   ``f_zz = (f_xixi - Z_xixi f_z) / Z_xi^2`` at fixed eta (:func:`to_physical`). A time
   derivative at fixed xi moves with the mesh: ``d_t f|_z = d_t f|_xi - Z_t f_z``, i.e. the
