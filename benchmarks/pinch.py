@@ -16,7 +16,10 @@
   Oh = 0.79, lam = inf) on the moving mesh at 201 x 9 and 401 x 9, and a = 0.9 on the fixed
   mesh: where each stops and why;
 - fig3: the Fig. 3 scene (Oldroyd-B, lam = inf) on both meshes at 9 x 201: the plateau and
-  the wall time (the fixed mesh stays the default there).
+  the wall time (the fixed mesh stays the default there);
+- mixed: method II on both meshes at 9 x 201: the purely elastic solid of Fig. 8 (Oh = 0,
+  G = 0.0119, dt = 0.02) and the Newtonian bridge (Oh = 0.79, dt = 0.05, to h_min = 1e-4):
+  where each stops, why, the smallest h_min and the largest energy drift (the solid).
 
 Printed and saved as JSON (the h_min(t) series with every run, for figures); compare two runs
 as ratios on the same machine.
@@ -147,6 +150,32 @@ def part_fig3():
     return rows
 
 
+def part_mixed():
+    rows = []
+    scenes = {"solid": (jv.OldroydB(G=0.0119, lam=float("inf"), eta_s=0.0), 0.02, 40.0),
+              "newtonian": (jv.Newtonian(0.79), 0.05, 100.0)}
+    for name, (mat, dt, t_end) in scenes.items():
+        for mesh in ("fixed", "moving"):
+            t0 = time.perf_counter()
+            r = jv.collapse_mixed(mat, n_xi=201, n_eta=9, dt=dt, t_end=t_end, mesh=mesh,
+                                  h_break=1e-4, quiet=True)
+            H = r.history
+            E = H["kinetic"] + H["elastic"] + H["surface"]
+            k = int(np.argmin(H["h_min"]))
+            rows.append({"scene": name, "mesh": mesh, "grid": "9x201", "dt": dt,
+                         "status": r.status, "reason": r.message,
+                         "t_final": float(H["t"][-1]), "h_min_smallest": float(H["h_min"][k]),
+                         "t_of_smallest": float(H["t"][k]),
+                         "rise_after_smallest": float(H["h_min"][-1] - H["h_min"][k]),
+                         "energy_drift_max": float(np.max(np.abs(E - E[0]))),
+                         "energy_initial": float(E[0]), "steps": len(H["t"]) - 1,
+                         "wall_s": time.perf_counter() - t0})
+            x = rows[-1]
+            print(f"method II {name} {mesh}: {x['status']} at t = {x['t_final']:.4g}, smallest "
+                  f"h_min {x['h_min_smallest']:.4g}, energy drift {x['energy_drift_max']:.3g}")
+    return rows
+
+
 def figure(out, path):
     import matplotlib
 
@@ -177,7 +206,7 @@ def figure(out, path):
 
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("--parts", nargs="+", default=["newtonian", "js", "fig3"])
+    p.add_argument("--parts", nargs="+", default=["newtonian", "js", "fig3", "mixed"])
     p.add_argument("--out", default="benchmarks/results/pinch.json")
     p.add_argument("--figure", default="docs/images/pinch.png")
     args = p.parse_args()
@@ -188,6 +217,8 @@ def main():
         out["js"] = part_js()
     if "fig3" in args.parts:
         out["fig3"] = part_fig3()
+    if "mixed" in args.parts:
+        out["mixed"] = part_mixed()
     merge_json(out, args.out)
     if "newtonian" in args.parts and args.figure:
         figure(out, args.figure)

@@ -216,6 +216,51 @@ def _methods(m, r):
     return out
 
 
+def _pinch(p):
+    n = p["newtonian"]
+    laws = n["laws"]
+    rows = []
+    for key, runs in n["scenes"].items():
+        for x in runs:
+            rates = ", ".join(f"{_fmt(r['rate'])}" for r in x["rates"])
+            rows.append((key, x["grid"], x["mesh"], x["status"], x["h_min_reached"],
+                         P(x["t_final"]), x["steps"], x["neck_points_min"], x["volume_drift"],
+                         x["wall_s"], rates))
+    out = ["## Pinch-off on the moving mesh\n\nNewtonian bridges (eps = 0.05) run to h_min = "
+           "1e-4 or to where they stop. *rates*: `-Oh dh_min/dt` fitted over each half decade "
+           f"of h_min from 10^-0.5 down; the similarity laws are {laws['stokes']} (Stokes, "
+           f"Papageorgiou 1995) and {laws['viscous_inertial']} (viscous-inertial, Eggers 1993)."
+           " *neck*: the fewest axial points with h < 2 h_min once h_min < 0.1.\n",
+           _table(["scene", "grid", "mesh", "status", "h_min reached", "t final", "steps",
+                   "neck", "volume drift", "wall s", "rates"], rows)]
+    for x in n["scenes"].get("Oh=0.1", []):
+        if "inertial" in x:
+            ex = ", ".join(f"{_fmt(e['exponent'])} at {_fmt(e['h_min'])}" for e in x["inertial"])
+            pre = ", ".join(_fmt(e["prefactor"]) for e in x["inertial"])
+            out.append(f"\nOh = 0.1, {x['grid']}: local exponent d ln h_min / d ln tau "
+                       f"{ex}; prefactor h_min / tau^(2/3) {pre} (inviscid: 2/3 and 0.717).\n")
+    if "js" in p:
+        rows = [(x["a"], x["grid"], x["mesh"], x["status"], P(x["t_final"]),
+                 x["h_min_reached"], x["largest_polymer_stress"], x["wall_s"]) for x in p["js"]]
+        out += ["\nJohnson-Segalman threads of Figs. 6-7 (G = 0.0119, Oh = 0.79, lam = inf):\n",
+                _table(["a", "grid", "mesh", "status", "t final", "h_min reached",
+                        "largest polymer stress", "wall s"], rows)]
+    if "fig3" in p:
+        rows = [(x["mesh"], x["grid"], x["status"], P(x["plateau"], 7), x["steps"],
+                 x["wall_s"]) for x in p["fig3"]]
+        out += ["\nThe Fig. 3 scene on both meshes:\n",
+                _table(["mesh", "grid", "status", "plateau h_min", "steps", "wall s"], rows)]
+    if "mixed" in p:
+        rows = [(x["scene"], x["mesh"], x["grid"], x["dt"], x["status"], P(x["t_final"]),
+                 x["h_min_smallest"], x["energy_drift_max"], x["wall_s"]) for x in p["mixed"]]
+        out += ["\nMethod II on both meshes (E = kinetic + elastic + surface energy: at Oh = 0 "
+                "its change is the discretisation's drift, at Oh > 0 mostly dissipation):\n",
+                _table(["scene", "mesh", "grid", "dt", "status", "t final", "smallest h_min",
+                        "largest |E - E(0)|", "wall s"], rows)]
+    out.append(_source("pinch", None, p))
+    return out
+
+
 def _solver(s):
     rows = [(r["grid"], r["block"], r["factor_s"], r.get("factor_two_ended_s"),
              r.get("lapack_band_factor_s"), r["solve_s"], r["backward_error"])
@@ -271,6 +316,9 @@ def render() -> str:
         parts += _readme(b)
     parts += _main_job(e) + _linear(e) + _paper_fig3(e) + _steps(e, m) + _orders(e, m, q)
     parts += _models(e) + _equilibrium(q, _load("fig5")) + _methods(m, _load("rest_state"))
+    pinch = _load("pinch")
+    if pinch:
+        parts += _pinch(pinch)
     parts += _solver(_load("solver_core")) + _fitting(_load("fitting"), _load("rheometry"))
     mut = _load("mutations")
     if mut:

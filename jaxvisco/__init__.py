@@ -68,6 +68,7 @@ from .thread._eulerian import Scene as Scene
 from .thread._eulerian import ThreadState as ThreadState
 from .thread._eulerian import collapse as collapse
 from .thread._eulerian import collapse_fixed as collapse_fixed
+from .thread._mesh import MovingMesh as MovingMesh
 from .thread._mixed import MixedScene as MixedScene
 from .thread._mixed import MixedState as MixedState
 from .thread._mixed import collapse_mixed as collapse_mixed

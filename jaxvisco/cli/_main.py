@@ -461,9 +461,6 @@ def _collapse(args) -> int:
     if method == "mixed" and args.polymer_field != "auto":
         raise CLIError("--polymer-field applies to --method eulerian only (method II carries "
                        "the map)")
-    if method == "mixed" and args.mesh != "fixed":
-        raise CLIError("--mesh moving applies to --method eulerian only (method II's current "
-                       "state is the column mapping z = xi)")
     if args.decade_steps is not None and args.mesh != "moving":
         raise CLIError("--decade-steps applies to --mesh moving (a thinning thread)")
     if args.model == "newtonian" and args.polymer_field != "auto":
@@ -473,7 +470,8 @@ def _collapse(args) -> int:
     try:
         material = _thread_material(args)
         if method == "mixed":  # its own checks (lam = inf, a = +-1)
-            scene = MixedScene(material, n_xi=args.nxi, n_eta=args.neta, eps=args.eps)
+            scene = MixedScene(material, n_xi=args.nxi, n_eta=args.neta, eps=args.eps,
+                               mesh=args.mesh)
         else:
             scene = Scene(material, n_xi=args.nxi, n_eta=args.neta, eps=args.eps,
                           polymer_field=args.polymer_field, mesh=args.mesh)
@@ -530,10 +528,10 @@ def _collapse(args) -> int:
                   resume=out / "checkpoint.npz" if resume else None,
                   progress=progress, output_dt=args.output_dt)
         try:
+            more = {} if args.decade_steps is None else {"decade_steps": args.decade_steps}
             if method == "mixed":
-                run = collapse_mixed(material, **kw)
+                run = collapse_mixed(material, mesh=args.mesh, **more, **kw)
             else:
-                more = {} if args.decade_steps is None else {"decade_steps": args.decade_steps}
                 run = collapse(material, polymer_field=args.polymer_field, mesh=args.mesh,
                                **more, **kw)
         except ValueError as e:
@@ -760,8 +758,7 @@ def _add_collapse(command) -> None:
                         "extrapolated pinch time)")
     c.add_argument("--mesh", default="fixed", choices=("fixed", "moving"),
                    help="axial points: fixed and uniform (the Fig. 3 scene), or moving with "
-                        "the thread (equidistributed on its radius and slope: pinch-off; "
-                        "--method eulerian)")
+                        "the thread (equidistributed on its radius and slope: pinch-off)")
     c.add_argument("--decade-steps", type=positive, default=None,
                    help="with --mesh moving: at least this many steps per decade of h_min "
                         "(default 20)")

@@ -14,6 +14,7 @@ from ._eulerian import Scene as Scene
 from ._eulerian import ThreadState as ThreadState
 from ._eulerian import collapse as collapse
 from ._eulerian import collapse_fixed as collapse_fixed
+from ._mesh import MovingMesh as MovingMesh
 from ._mixed import MixedScene as MixedScene
 from ._mixed import MixedState as MixedState
 from ._mixed import collapse_mixed as collapse_mixed

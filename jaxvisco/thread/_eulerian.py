@@ -73,9 +73,6 @@ __all__ = ["HISTORY", "Collapse", "Scene", "collapse", "collapse_fixed"]
 # r = h(z) eta cannot follow an interface that overturns)
 EULERIAN_HISTORY = HISTORY + ("slope_max",)
 
-# the run options a moving mesh turns on unless given (see :func:`collapse`): a thinning
-# thread is followed in steps of equal ln h_min, and stops when its neck is under-resolved
-MOVING_RUN = {"decade_steps": 20.0, "min_neck_points": 5}
 
 
 class Scene(eqx.Module, strict=True):
@@ -669,16 +666,16 @@ def collapse(material: AbstractMaterial | MultiMode, *, eps: float = _D["eps"],
     wherever they apply). ``assembly`` chooses how the Jacobian is built (see
     :func:`Residual`).
 
-    ``mesh`` places the xi lines: ``"fixed"`` (the default: uniform in z, what the Fig. 3
-    scene, the growth rates and the stored references use) or ``"moving"`` (the axial
-    positions become unknowns equidistributing a monitor of the surface, see
-    :mod:`jaxvisco.thread._mesh`; or a :class:`jaxvisco.thread._mesh.MovingMesh` with its
-    parameters), for a thread that thins towards pinch-off. A moving mesh also turns on, unless
-    given, ``decade_steps = 20`` (steps per decade of h_min) and ``min_neck_points = 5``
-    (points in the neck, see :func:`jaxvisco.thread._threadrun.drive`), and its kinematic
-    condition is upwind-biased (:func:`jaxvisco.thread._mesh.upwinding`). Any run stops with
-    status ``singular-map`` when the surface slope ``|dh/dz|`` exceeds ``max_slope``: the
-    interface is overturning, which the graph mapping cannot follow.
+    ``mesh`` places the xi lines: ``"fixed"`` (the default: uniform in z, what the Fig. 3 scene,
+    the growth rates and the stored references use) or ``"moving"`` (the axial positions become
+    unknowns equidistributing a monitor of the surface, see :mod:`jaxvisco.thread._mesh`; or a
+    :class:`jaxvisco.MovingMesh` with its parameters), for a thread that thins towards
+    pinch-off. A moving mesh also turns on, unless given, ``decade_steps = 20`` (steps per
+    decade of h_min) and ``min_neck_points = 5`` (points in the neck, see
+    :func:`jaxvisco.thread._threadrun.drive`), and its kinematic condition is upwind-biased
+    (:func:`jaxvisco.thread._mesh.upwinding`). Any run stops with status ``singular-map`` when
+    the surface slope ``|dh/dz|`` exceeds ``max_slope``: the interface is overturning, which the
+    graph mapping cannot follow.
     """
     ensure_x64()
     check_run_options(collapse, run_options, {
@@ -694,7 +691,7 @@ def collapse(material: AbstractMaterial | MultiMode, *, eps: float = _D["eps"],
     scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=eps, polymer_field=polymer_field,
                   mesh=mesh)
     if scene.mesh is not None:
-        run_options = {**MOVING_RUN, **run_options}
+        run_options = {**_mesh.RUN_OPTIONS, **run_options}
     structure = scene.structure()
     return drive(Residual(scene, assembly=assembly), scene.initial_state(), material,
                  diagnostics=lambda u, m: _diagnostics(structure, u, m),

@@ -55,6 +55,10 @@ from ..solver import _newton as nw
 
 MESHES = ("fixed", "moving")
 
+# the run options a moving mesh turns on unless given (:func:`jaxvisco.collapse`): a thinning
+# thread is followed in steps of equal ln h_min, and stops when its neck is under-resolved
+RUN_OPTIONS = {"decade_steps": 20.0, "min_neck_points": 5}
+
 
 class MovingMesh(eqx.Module, strict=True):
     """The moving axial mesh's monitor (see the module docstring): ``m = sqrt(1 + h_z^2) +

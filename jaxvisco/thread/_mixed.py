@@ -8,7 +8,10 @@ Contract:
 - Both the current and the reference state are mapped onto the numerical domain
   ``(xi, eta) in [0, 2 pi] x [0, 1]``: ``r = r_n, z = z_n`` and ``R = R_n, Z = Z_n``, with the
   closure (eq. mapping1) ``z_n = xi`` (a column mapping: the mesh keeps its axial positions in
-  the current state, :func:`jaxvisco.thread._axisym.column_gradient`) and ``R_n = h0(Z_n) eta``
+  the current state, :func:`jaxvisco.thread._axisym.column_gradient`), or with
+  ``mesh="moving"`` ``z_n = Z(xi, t)``, the moving axial mesh of :mod:`jaxvisco.thread._mesh`
+  (two more unknowns per column; xi derivatives become z derivatives at fixed eta and
+  ``x_n,t = (r_n,t, Z_t)``) and ``R_n = h0(Z_n) eta``
   (eta = const are material surfaces; eta = 1 is the reference surface ``R = h0(Z)``, so the
   free surface is material by construction and no kinematic condition is needed).
 - Unknowns per xi column: ``r_n``, ``Z_n``, ``v_r``, ``v_z`` on every eta node and the
@@ -60,6 +63,7 @@ from ..materials._material import AbstractMaterial, Newtonian
 from ..solver import _bdf
 from ..solver import _grid as gr
 from ..solver import _local as lc
+from . import _mesh
 from ._axisym import (
     Thread,
     column_gradient,
@@ -103,9 +107,11 @@ class MixedScene(eqx.Module, strict=True):
     polymer: bool = eqx.field(static=True)
     solvent: bool = eqx.field(static=True)
     upper: bool = eqx.field(static=True)
+    mesh: _mesh.MovingMesh | None = eqx.field(static=True)
 
     def __init__(self, material: AbstractMaterial, *, n_xi: int = 301, n_eta: int = 11,
-                 eps: float = 0.05):
+                 eps: float = 0.05, mesh="fixed"):
+        self.mesh = _mesh.mesh_of(mesh)
         if not isinstance(material, AbstractMaterial):
             raise TypeError(f"material must be an AbstractMaterial, got {type(material)}")
         thread = Thread(n_xi, n_eta, eps=eps)
@@ -131,8 +137,20 @@ class MixedScene(eqx.Module, strict=True):
         return scene_structure(self)
 
     @property
+    def n_mesh(self) -> int:
+        """Mesh unknowns per column: the position and the monitor of a moving mesh, or none."""
+        return 0 if self.mesh is None else 2
+
+    @property
     def block(self) -> int:
-        return 5 * self.grid.n_eta - 2
+        return 5 * self.grid.n_eta - 2 + self.n_mesh
+
+    def axial(self, u):
+        """The current axial position of every xi line, (n_xi,): the moving mesh's unknown,
+        or xi (the column mapping z_n = xi)."""
+        if self.mesh is None:
+            return jnp.asarray(self.grid.xi) if isinstance(u, jax.Array) else self.grid.xi
+        return u[:, 5 * self.grid.n_eta - 2]
 
     def error_weight(self) -> np.ndarray:
         """Weights of the unknowns in the time-step error estimate: 1 on the positions
@@ -149,10 +167,11 @@ class MixedScene(eqx.Module, strict=True):
         """``(r, Z, v_r, v_z, p)``; ``p`` on the interior eta nodes."""
         ne = self.grid.n_eta
         return (u[:, :ne], u[:, ne:2 * ne], u[:, 2 * ne:3 * ne], u[:, 3 * ne:4 * ne],
-                u[:, 4 * ne:])
+                u[:, 4 * ne:5 * ne - 2])
 
-    def join(self, r, Z, vr, vz, p):
-        return jnp.concatenate([r, Z, vr, vz, p], axis=1)
+    def join(self, r, Z, vr, vz, p, mesh=None):
+        extra = [] if self.mesh is None else [mesh[0][:, None], mesh[1][:, None]]
+        return jnp.concatenate([r, Z, vr, vz, p, *extra], axis=1)
 
     def initial_state(self, eps=None):
         """The reference at rest: ``r_n = h0(xi) eta``, ``Z_n = xi``, ``v = 0``,
@@ -170,11 +189,22 @@ class MixedScene(eqx.Module, strict=True):
 def _initial_state(scene: MixedScene, eps):
     grid = scene.grid
     XI, ETA = (jnp.asarray(a) for a in grid.mesh())
-    h = h0_of(jnp.asarray(grid.xi), eps)[0]
-    kappa = graph_curvature(h, gr.d_xi(h, grid), gr.d2_xi(h, grid))
+    mesh = None
+    if scene.mesh is None:
+        h = h0_of(jnp.asarray(grid.xi), eps)[0]
+        kappa = graph_curvature(h, gr.d_xi(h, grid), gr.d2_xi(h, grid))
+    else:
+        def shape(zq):
+            return (1 - eps * jnp.cos(zq / 2), 0.5 * eps * jnp.sin(zq / 2),
+                    0.25 * eps * jnp.cos(zq / 2))
+
+        zm, M, _ = _mesh.initial_mesh(scene.mesh, grid, shape)
+        h, hz, hzz = shape(zm)
+        kappa = graph_curvature(h, hz, hzz)
+        XI, mesh = jnp.broadcast_to(zm[:, None], XI.shape), (zm, M)
     p = jnp.broadcast_to(kappa[:, None], (grid.n_xi, grid.n_eta - 2))
     z = jnp.zeros_like(XI)
-    return scene.join(h[:, None] * ETA, XI, z, z, p)
+    return scene.join(h[:, None] * ETA, XI, z, z, p, mesh)
 
 
 class MixedState(eqx.Module, strict=True):
@@ -205,8 +235,16 @@ def _fields(scene: MixedScene, u, eps):
     r, Z, vr, vz, _ = scene.split(u)
     eta = jnp.asarray(grid.eta)[None, :]
     R = h0_of(Z, eps)[0] * eta
-    return field_derivatives((("r", r, "even"), ("Z", Z, "odd"), ("R", R, "even"),
-                              ("vr", vr, "even"), ("vz", vz, "odd")), grid)
+    d = field_derivatives((("r", r, "even"), ("Z", Z, "odd"), ("R", R, "even"),
+                           ("vr", vr, "even"), ("vz", vz, "odd")), grid)
+    if scene.mesh is not None:  # z derivatives at fixed eta on z = Z(xi) (see _mesh)
+        zm = scene.axial(u)
+        d = _mesh.to_physical(d, gr.d_xi(zm, grid, parity="odd"),
+                              gr.d2_xi(zm, grid, parity="odd"), fields=_FIELDS)
+    return d
+
+
+_FIELDS = ("r", "Z", "R", "vr", "vz")
 
 
 def _inverse_gradient(d, eta):
@@ -265,7 +303,11 @@ def make_local(scene: MixedScene):
     feats += [lc.Feature("p", pc, nodes=interior), lc.Feature("p_x", pc, xi=1, nodes=interior),
               lc.Feature("p_e", pc, eta=Dp, nodes=interior),
               lc.Feature("p_s", pc, eta=Ep[S:S + 1], nodes=(S,))]
-    row_nodes = np.concatenate([np.arange(ne)] * 4 + [np.arange(1, ne - 1)])
+    moving = scene.mesh is not None
+    if moving:
+        feats += _mesh.features(5 * ne - 2, 5 * ne - 1)
+    row_nodes = np.concatenate([np.arange(ne)] * 4 + [np.arange(1, ne - 1)]
+                               + [[S]] * scene.n_mesh)
 
     def maps(eps):
         return {"R": lambda Z: h0_of(Z, eps)[0] * eta}
@@ -285,20 +327,26 @@ def make_local(scene: MixedScene):
 
     names = ("vr", "vr_x", "vr_e", "vz_x", "vz_e", "p", "r", "r_x", "r_e", "R", "R_x",
              "R_e", "Z_x", "Z_e")
-    fields = [f.name for f in feats if not f.rate and not f.name.startswith("p")]
+    fields = [f.name for f in feats if not f.rate and not f.column and not f.name.startswith("p")]
 
     def local(phi, t, args):
         material, eps = args
+        raw = phi
+        zt = 0.0
+        if moving:  # z derivatives at fixed eta on z = Z(xi); the mesh moves at zm_t
+            phi = _mesh.to_physical(phi, phi["zm_x"], phi["zm_xx"], fields=_FIELDS,
+                                    values=("p",))
+            zt = phi["zm_t"][:, None]
         d = {k: phi[k] for k in fields}
         rt, Zt, vrt, vzt = (phi[f + "_t"] for f in ("r", "Z", "vr", "vz"))
         p, p_x, p_e = phi["p"], phi["p_x"], phi["p_e"]
 
-        # ---- eq. velocity at every node: v = x_n,t - F . X_n,t
+        # ---- eq. velocity at every node: v = x_n,t - F . X_n,t, x_n,t = (r_n,t, Z_t)
         Finv = _inverse_gradient(d, eta)
         F = jax.vmap(jax.vmap(inverse))(Finv)
         Rt = h0_of(d["Z"], eps)[1] * eta * Zt
         rel_r = rt - (F[..., 0, 0] * Rt + F[..., 0, 1] * Zt) - d["vr"]
-        rel_z = -(F[..., 1, 0] * Rt + F[..., 1, 1] * Zt) - d["vz"]
+        rel_z = zt - (F[..., 1, 0] * Rt + F[..., 1, 1] * Zt) - d["vz"]
 
         # ---- momentum and det F = 1 at interior nodes
         bc = lambda a: jnp.broadcast_to(a, (nx, ne))[:, I]
@@ -320,7 +368,7 @@ def make_local(scene: MixedScene):
         T_z = T_x - sI[..., None] * T_e
         div_r = T_r[..., 0] + T_z[..., 1] + (T[..., 0] - T[..., 3]) / rI
         div_z = T_r[..., 1] + T_z[..., 2] + T[..., 1] / rI
-        wr, wz = dI["vr"] - rt[:, I], dI["vz"]
+        wr, wz = dI["vr"] - rt[:, I], dI["vz"] - zt
         grad = lambda f: wr * dI[f + "_e"] / reI + wz * (dI[f + "_x"] - sI * dI[f + "_e"])
         mom_r = vrt[:, I] + grad("vr") - div_r
         mom_z = vzt[:, I] + grad("vz") - div_z
@@ -343,7 +391,11 @@ def make_local(scene: MixedScene):
         R_vr = jnp.concatenate([d["vr"][:, :1], mom_r, normal[:, None]], axis=1)
         R_vz = jnp.concatenate([d["vz_e"][:, :1], mom_z, tangential[:, None]], axis=1)
         R_vz = jnp.where(end[:, None], d["vz"], R_vz)
-        return jnp.concatenate([R_r, R_Z, R_vr, R_vz, cont], axis=1)
+        parts = [R_r, R_Z, R_vr, R_vz, cont]
+        if moving:
+            m = scene.mesh.monitor(h, hx, hxx)
+            parts += [r[:, None] for r in _mesh.rows(scene.mesh, raw, grid, m)]
+        return jnp.concatenate(parts, axis=1)
 
     return feats, local, row_nodes, maps
 
@@ -403,8 +455,11 @@ def diagnostics(scene: MixedScene, u, args) -> dict:
     grid = scene.grid
     d = _fields(scene, u, eps)
     eta = jnp.asarray(grid.eta)[None, :]
-    wx = jnp.asarray(gr.xi_weights(grid))
-    dV = lambda f: volume_integral(f, d["r"], d["r_e"], grid)  # noqa: E731
+    # the moving mesh's stretch dz/dxi (1 on the fixed mesh): integrals over z
+    zx = 1.0 if scene.mesh is None else gr.d_xi(scene.axial(u), grid, parity="odd")
+    zb = zx if scene.mesh is None else zx[:, None]
+    wx = jnp.asarray(gr.xi_weights(grid)) * zx
+    dV = lambda f: volume_integral(f * zb, d["r"], d["r_e"], grid)  # noqa: E731
     nx, ne = d["r"].shape
     e = jnp.broadcast_to(eta, (nx, ne))
     L = jax.vmap(jax.vmap(column_gradient))(d["vr"], d["vr_x"], d["vr_e"], d["vz_x"],
@@ -447,8 +502,8 @@ def mixed_state(scene: MixedScene, u, eps=None) -> MixedState:
     R, A = _reference_and_conformation(scene.structure(), jnp.asarray(u),
                                        jnp.asarray(eps, jnp.float64))
     r, Z, vr, vz, p = scene.split(np.asarray(u))
-    XI, _ = scene.grid.mesh()
-    return MixedState(h=r[:, -1], r=r, z=XI, R=np.asarray(R), Z=Z, u_r=vr, u_z=vz, p=p,
+    z = np.broadcast_to(np.asarray(scene.axial(np.asarray(u)))[:, None], r.shape)
+    return MixedState(h=r[:, -1], r=r, z=z, R=np.asarray(R), Z=Z, u_r=vr, u_z=vz, p=p,
                       A=None if A is None else np.asarray(A))
 
 
@@ -461,7 +516,7 @@ def _reference_and_conformation(scene: MixedScene, u, eps):
 def _diagnosis(scene: MixedScene, u, hist) -> str:
     text, rate = pinch_text(hist)
     st = mixed_state(scene, u)
-    xi = scene.grid.xi
+    xi = st.z_surface
     speed = np.sqrt(st.u_r**2 + st.u_z**2)
     i = np.unravel_index(np.argmax(speed), speed.shape)[0]
     parts = [f"{text} at z = {xi[int(np.argmin(st.h))]:.3g}, changing at {rate:.3g} per "
@@ -486,7 +541,8 @@ def collapse_mixed(material: AbstractMaterial, *, eps: float = _D["eps"],
                    snapshot_every: int = _D["snapshot_every"], newton: dict | None = None,
                    reuse_factors: bool = True, checkpoint=None,
                    checkpoint_every: float = _D["checkpoint_every"], resume=None,
-                   progress=None, assembly: str = "chain", **run_options) -> Collapse:
+                   progress=None, assembly: str = "chain", mesh="fixed",
+                   **run_options) -> Collapse:
     """Run the thread scene from rest (eq. h0) with method II (see the module docstring):
     the same options, outputs and statuses as :func:`jaxvisco.collapse` (method I), and the
     status ``singular-map`` when the mapping of eq. mapping1 can no longer represent the
@@ -496,7 +552,9 @@ def collapse_mixed(material: AbstractMaterial, *, eps: float = _D["eps"],
     mixed`` (:mod:`jaxvisco.thread._defaults`): 9 x 201, fixed steps of 0.1 to ``t_end = 60``
     (the paper's Fig. 8 used 0.01).
     ``assembly`` (``"chain"`` or ``"colouring"``) picks how the Jacobian is built, as for
-    method I (:func:`Residual`)."""
+    method I (:func:`Residual`). ``mesh="moving"`` makes the current axial positions
+    ``z_n = Z(xi, t)`` unknowns (see :mod:`jaxvisco.thread._mesh` and
+    :func:`jaxvisco.collapse`; the same run options come with it)."""
     ensure_x64()
     check_run_options(collapse_mixed, run_options, {
         "method": "collapse_mixed is method II; method I is jaxvisco.collapse",
@@ -506,7 +564,9 @@ def collapse_mixed(material: AbstractMaterial, *, eps: float = _D["eps"],
                     ("rtol", rtol), ("dt_max", dt_max), ("max_skew", max_skew)):
         if v is not None:
             check(name, v, lower=0.0, lower_open=True)
-    scene = MixedScene(material, n_xi=n_xi, n_eta=n_eta, eps=eps)
+    scene = MixedScene(material, n_xi=n_xi, n_eta=n_eta, eps=eps, mesh=mesh)
+    if scene.mesh is not None:
+        run_options = {**_mesh.RUN_OPTIONS, **run_options}
     structure = scene.structure()
     args = (material, jnp.asarray(scene.eps))
     singular = [

@@ -190,6 +190,7 @@ MIXED = {
     "Newtonian": jv.Newtonian(0.79),
     "elastic solid (Oh = 0)": jv.OldroydB(0.0119, float("inf"), 0.0),
     "lower convected (a = -1)": jv.OldroydA(0.1, float("inf"), 0.79),
+    "Fig. 3, moving mesh": jv.OldroydB(0.0119, float("inf"), 0.79),
 }
 
 
@@ -199,7 +200,8 @@ def test_every_mixed_scene_has_its_jacobian_by_the_chain_rule(name):
     """Method II's local form (R = h0(Z) eta read through a nodewise map): the chain-rule
     Jacobian against dense jacfwd of its residual."""
     material = MIXED[name]
-    scene = mx.MixedScene(material, n_xi=13, n_eta=5, eps=0.1)
+    scene = mx.MixedScene(material, n_xi=13, n_eta=5, eps=0.1,
+                          mesh="moving" if "moving" in name else "fixed")
     rng = np.random.default_rng(7)
     u0 = scene.initial_state()
     u = u0 + 1e-2 * jnp.asarray(rng.standard_normal(u0.shape))

@@ -186,8 +186,24 @@ def test_the_command_line_runs_a_moving_mesh_to_its_stop(tmp_path, capsys):
     header = (out / "history.csv").read_text().splitlines()[0].split(",")
     assert {"neck_points", "slope_max"} <= set(header)
     capsys.readouterr()
-    for argv, match in ((["--method", "mixed", "--mesh", "moving"], "--mesh moving applies"),
-                        (["--decade-steps", "10"], "--decade-steps applies")):
+    for argv, match in ((["--decade-steps", "10"], "--decade-steps applies"),):
         assert cli(["collapse", "--model", "newtonian", "--out", str(tmp_path / "x"),
                     *argv]) == 2
         assert match in capsys.readouterr().err
+
+
+@pytest.mark.slow  # 30 s; the default run checks its Jacobian (tests/solver/test_local.py)
+def test_method_ii_on_the_moving_mesh_agrees_with_its_fixed_mesh():
+    """Method II with ``z_n = Z(xi, t)``: the Fig. 3 scene's h_min at t = 20 (0.49) on
+    41 x 7 with dt = 0.1 moves by less than the time-step error of the fixed-mesh run at that
+    dt (its change when dt is halved: measured 4.6e-5; moving against fixed: 7.3e-6, a
+    difference of O(dt^2): 1.8e-6 at dt = 0.05, 4.6e-7 at 0.025, on 81 x 7), with the same
+    volume kept."""
+    mat = jv.OldroydB(0.0119, float("inf"), 0.79)
+    kw = dict(n_xi=41, n_eta=7, t_end=20.0, quiet=True)
+    fixed = _h_min_at(jv.collapse_mixed(mat, dt=0.1, **kw), 20.0)
+    half = _h_min_at(jv.collapse_mixed(mat, dt=0.05, **kw), 20.0)
+    moving = jv.collapse_mixed(mat, dt=0.1, mesh="moving", **kw)
+    assert moving.state().z_surface[1] != pytest.approx(2 * math.pi / 40, rel=1e-3)
+    assert abs(_h_min_at(moving, 20.0) - fixed) < abs(half - fixed)
+    assert abs(moving.history["volume"][-1] / moving.history["volume"][0] - 1) < 1e-4
