@@ -20,6 +20,7 @@ nav:
   - Notebooks:
       - "Fig. 3: the collapse to the plateau": notebooks/fig3_collapse.ipynb
       - "Figs. 4-5: the elastic equilibrium": notebooks/fig4_5_equilibrium.ipynb
+      - "Figs. 6-7: the Johnson-Segalman thread": notebooks/fig6_7_johnson_segalman.ipynb
       - "Fig. 8: methods I and II": notebooks/fig8_methods.ipynb
       - Rheometry: notebooks/rheometry.ipynb
       - The thread: notebooks/thread.ipynb

@@ -36,7 +36,7 @@ from _common import merge_json
 import jaxvisco as jv
 
 LAWS = {"stokes": 0.0709, "viscous_inertial": 0.0304}
-BINS = [(10 ** -(k / 2 + 0.5), 10 ** -(k / 2)) for k in range(1, 7)]  # half decades to 1e-4
+BINS = [(10 ** -(k / 2 + 0.5), 10 ** -(k / 2)) for k in range(1, 8)]  # half decades to 1e-4
 
 
 def thinning_rates(H, oh):

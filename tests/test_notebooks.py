@@ -61,6 +61,21 @@ CHECKS = {
                                                 ns["runs"]["Newtonian, Oh = 0.79"]])).max() < 5e-5
                        and ns["solid"].status == "singular-map"),
     },
+    "fig6_7_johnson_segalman.ipynb": {
+        # "a steady state only for the affine case a = 1 while for the other cases the
+        # numerical solution breaks": a = 1 on the Fig. 3 plateau (0.1799), a = 0.9 and 0.7
+        # stop thinning below 0.06 (measured 0.0507 and 0.0411, by the energy monitor)
+        1: lambda ns: (ns["runs"][1.0].status == "steady"
+                       and abs(ns["runs"][1.0].h_min[-1] - 0.1799) < 1e-3
+                       and all(ns["runs"][a].status != "steady" and ns["runs"][a].h_min[-1] < 0.06
+                               for a in (0.9, 0.7))),
+        # Fig. 7: sigma_zz peaks at the thinnest section and dominates (measured 509 against
+        # 26.5 for |sigma_zr|, 8.7 for |sigma_rr|)
+        3: lambda ns: (abs(ns["h_at_peak"] - ns["st"].h.min()) < 1e-12
+                       and all(np.abs(ns["S"][..., 1, 1]).max()
+                               > 10 * np.abs(ns["S"][..., i, j]).max()
+                               for i, j in ((1, 0), (0, 0), (2, 2)))),
+    },
     "thread.ipynb": {
         1: lambda ns: ns["res"].status == "completed",
         # Rayleigh-Chandrasekhar rate 0.12913 (k = 1/2, Oh = 0.79); measured 0.12916, BDF2's
