@@ -223,13 +223,7 @@ def _initial_state(scene: Scene, eps):
         h = 1 - eps * jnp.cos(zm / 2)
         kappa = graph_curvature(h, gr.d_xi(h, grid), gr.d2_xi(h, grid))
     else:
-        def shape(zq):
-            return (1 - eps * jnp.cos(zq / 2), 0.5 * eps * jnp.sin(zq / 2),
-                    0.25 * eps * jnp.cos(zq / 2))
-
-        zm, M, _ = _mesh.initial_mesh(scene.mesh, grid, shape)
-        h, hz, hzz = shape(zm)
-        kappa = graph_curvature(h, hz, hzz)  # exact: the surface is known as a function of z
+        zm, M, h, kappa = _mesh.initial_h0(scene.mesh, grid, eps)
         mesh = (zm, M)
     p = jnp.broadcast_to(kappa[:, None], (nx, ne - 2))
     P = None

@@ -52,6 +52,7 @@ from .._validate import check
 from ..solver import _grid as gr
 from ..solver import _local as lc
 from ..solver import _newton as nw
+from ._axisym import graph_curvature
 
 MESHES = ("fixed", "moving")
 
@@ -186,6 +187,19 @@ def initial_mesh(mesh: MovingMesh, grid: gr.Grid, shape):
     u0 = jnp.stack([xi, mesh.monitor(h, hz, hzz)], -1)
     sol = nw.newton_solve(fn, u0, jnp.zeros((0,)), None, jacobian=jac, max_steps=50)
     return sol.u[:, 0], sol.u[:, 1], sol.result
+
+
+def initial_h0(mesh: MovingMesh, grid: gr.Grid, eps):
+    """The mesh equidistributed for the initial thread ``h0 = 1 - eps cos(z/2)`` (eq. h0):
+    ``(Z, M, h, kappa)`` with the radius and twice the mean curvature exact at its points
+    (the surface is known as a function of z). ``eps`` may be traced."""
+    def shape(zq):
+        return (1 - eps * jnp.cos(zq / 2), 0.5 * eps * jnp.sin(zq / 2),
+                0.25 * eps * jnp.cos(zq / 2))
+
+    zm, M, _ = initial_mesh(mesh, grid, shape)
+    h, hz, hzz = shape(zm)
+    return zm, M, h, graph_curvature(h, hz, hzz)
 
 
 def spacing(z) -> tuple[float, float]:

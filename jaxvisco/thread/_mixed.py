@@ -194,13 +194,7 @@ def _initial_state(scene: MixedScene, eps):
         h = h0_of(jnp.asarray(grid.xi), eps)[0]
         kappa = graph_curvature(h, gr.d_xi(h, grid), gr.d2_xi(h, grid))
     else:
-        def shape(zq):
-            return (1 - eps * jnp.cos(zq / 2), 0.5 * eps * jnp.sin(zq / 2),
-                    0.25 * eps * jnp.cos(zq / 2))
-
-        zm, M, _ = _mesh.initial_mesh(scene.mesh, grid, shape)
-        h, hz, hzz = shape(zm)
-        kappa = graph_curvature(h, hz, hzz)
+        zm, M, h, kappa = _mesh.initial_h0(scene.mesh, grid, eps)
         XI, mesh = jnp.broadcast_to(zm[:, None], XI.shape), (zm, M)
     p = jnp.broadcast_to(kappa[:, None], (grid.n_xi, grid.n_eta - 2))
     z = jnp.zeros_like(XI)
