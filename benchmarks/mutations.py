@@ -23,6 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 THREAD = ["tests/thread", "tests/solver", "tests/cli/test_defaults.py"]
 MATERIALS = ["tests/materials", "tests/rheometry"]
+MESH = ["tests/thread/test_moving_mesh.py", "tests/solver/test_local.py"]
 
 # name: (file, the line as it is, the mutated line, the tests that should catch it)
 MUTATIONS = {
@@ -62,8 +63,8 @@ MUTATIONS = {
         "div_r = T_r[..., 0] + T_z[..., 1] + (T[..., 0] - T[..., 3]) / rI",
         "div_r = T_r[..., 0] + T_z[..., 1] + (T[..., 0] + T[..., 3]) / rI", THREAD),
     "eulerian: kinematic condition": (
-        "jaxvisco/thread/_eulerian.py", "kinematic = ht + uz[:, S] * hx - ur[:, S]",
-        "kinematic = ht - uz[:, S] * hx - ur[:, S]", THREAD),
+        "jaxvisco/thread/_eulerian.py", "kinematic = ht + w[:, S] * hx - ur[:, S]",
+        "kinematic = ht - w[:, S] * hx - ur[:, S]", THREAD),
     "eulerian: relaxation halved at finite lam": (
         "jaxvisco/thread/_eulerian.py", "rate = rate + mode.relaxation_rate(At3)",
         "rate = rate + 0.5 * mode.relaxation_rate(At3)", THREAD),
@@ -72,11 +73,11 @@ MUTATIONS = {
         "T = T + material.eta_s * (L + L)", THREAD),
     "mixed: velocity from the map, F . X_n,t's sign": (
         "jaxvisco/thread/_mixed.py",
-        'rel_z = -(F[..., 1, 0] * Rt + F[..., 1, 1] * Zt) - d["vz"]',
-        'rel_z = -(F[..., 1, 0] * Rt - F[..., 1, 1] * Zt) - d["vz"]', THREAD),
+        'rel_z = zt - (F[..., 1, 0] * Rt + F[..., 1, 1] * Zt) - d["vz"]',
+        'rel_z = zt - (F[..., 1, 0] * Rt - F[..., 1, 1] * Zt) - d["vz"]', THREAD),
     "mixed: mesh velocity dropped from the advection": (
-        "jaxvisco/thread/_mixed.py", 'wr, wz = dI["vr"] - rt[:, I], dI["vz"]',
-        'wr, wz = dI["vr"], dI["vz"]', THREAD),
+        "jaxvisco/thread/_mixed.py", 'wr, wz = dI["vr"] - rt[:, I], dI["vz"] - zt',
+        'wr, wz = dI["vr"], dI["vz"] - zt', THREAD),
     "equilibrium: surface shear stress from P F^T": (
         "jaxvisco/thread/_equilibrium.py", "s_rz = (Ps[:, 0] * zR + Ps[:, 1] * zZ) / Js",
         "s_rz = (Ps[:, 0] * zR - Ps[:, 1] * zZ) / Js", THREAD),
@@ -91,6 +92,21 @@ MUTATIONS = {
         "jaxvisco/thread/_mixed.py",
         'out["elastic"] = dV(material.energy(_conformation3(scene, d)))',
         'out["elastic"] = dV(0.5 * material.energy(_conformation3(scene, d)))', THREAD),
+    # the moving axial mesh (issue 31)
+    "mesh: ALE velocity's sign": (
+        "jaxvisco/thread/_eulerian.py", 'w = uz - d["zm_t"][:, None] if moving else uz',
+        'w = uz + d["zm_t"][:, None] if moving else uz', MESH),
+    "mesh: chain rule's second derivative over Z_xi": (
+        "jaxvisco/thread/_mesh.py", 'd[f + "_xx"] = (d[f + "_xx"] - zbb * fz) / zb**2',
+        'd[f + "_xx"] = (d[f + "_xx"] - zbb * fz) / zb', MESH),
+    "mesh: equidistribution without M_xi Z_xi": (
+        "jaxvisco/thread/_mesh.py",
+        'R_z = jnp.where(end, d["zm"] - ends, d["M"] * d["zm_xx"] + d["M_x"] * d["zm_x"])',
+        'R_z = jnp.where(end, d["zm"] - ends, d["M"] * d["zm_xx"])', MESH),
+    "mesh: method II's map velocity without Z_t": (
+        "jaxvisco/thread/_mixed.py",
+        'rel_z = zt - (F[..., 1, 0] * Rt + F[..., 1, 1] * Zt) - d["vz"]',
+        'rel_z = -(F[..., 1, 0] * Rt + F[..., 1, 1] * Zt) - d["vz"]', MESH),
     # the material core
     "material: slip gradient's second term": (
         "jaxvisco/materials/_kinematics.py",
