@@ -243,12 +243,11 @@ def _conformation(scene: Scene, u):
         return P if P is None or scene.n_modes == 1 else P.reshape(*P.shape[:2],
                                                                    scene.n_modes, 4)
     grid = scene.grid
-    zx = 1.0 if scene.mesh is None else gr.d_xi(scene.axial(u), grid, parity="odd")
+    zx, zb = _mesh.stretch(scene.mesh, scene.axial(u), grid)
     hx = gr.d_xi(h, grid, parity="even") / zx
     R, Z = P[..., 0], P[..., 1]
     bc = lambda a: jnp.broadcast_to(a, R.shape)
     eta = bc(jnp.asarray(grid.eta)[None, :])
-    zb = zx if scene.mesh is None else zx[:, None]
     q = (R, gr.d_xi(R, grid, parity="even") / zb, gr.d_eta(R, grid),
          gr.d_xi(Z, grid, parity="odd") / zb, gr.d_eta(Z, grid), bc(h[:, None]),
          bc(hx[:, None]), eta)
@@ -516,8 +515,7 @@ def diagnostics(scene: Scene, u, material) -> dict:
     eta = jnp.asarray(grid.eta)[None, :]
     hb = h[:, None]
     # the moving mesh's stretch dz/dxi (1 on the fixed mesh): integrals over z, derivatives d/dz
-    zx = 1.0 if scene.mesh is None else gr.d_xi(scene.axial(u), grid, parity="odd")
-    zb = zx if scene.mesh is None else zx[:, None]
+    zx, zb = _mesh.stretch(scene.mesh, scene.axial(u), grid)
     hx = gr.d_xi(h, grid, parity="even") / zx
     wx = jnp.asarray(gr.xi_weights(grid)) * zx
     dV = lambda f: volume_integral(f * zb, hb * eta, hb, grid)  # noqa: E731

@@ -202,6 +202,16 @@ def initial_h0(mesh: MovingMesh, grid: gr.Grid, eps):
     return zm, M, h, graph_curvature(h, hz, hzz)
 
 
+def stretch(mesh, z, grid: gr.Grid):
+    """``(dz/dxi, the same broadcast over eta)`` of the axial positions ``z`` (n_xi,) of a
+    moving mesh; ``(1.0, 1.0)`` for the fixed one (``mesh`` None), which then divides by
+    nothing."""
+    if mesh is None:
+        return 1.0, 1.0
+    zx = gr.d_xi(z, grid, parity="odd")
+    return zx, zx[:, None]
+
+
 def spacing(z) -> tuple[float, float]:
     """``(smallest spacing, largest ratio of neighbouring spacings)`` of axial positions."""
     dz = np.diff(np.asarray(z, float))

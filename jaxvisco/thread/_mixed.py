@@ -450,8 +450,7 @@ def diagnostics(scene: MixedScene, u, args) -> dict:
     d = _fields(scene, u, eps)
     eta = jnp.asarray(grid.eta)[None, :]
     # the moving mesh's stretch dz/dxi (1 on the fixed mesh): integrals over z
-    zx = 1.0 if scene.mesh is None else gr.d_xi(scene.axial(u), grid, parity="odd")
-    zb = zx if scene.mesh is None else zx[:, None]
+    zx, zb = _mesh.stretch(scene.mesh, scene.axial(u), grid)
     wx = jnp.asarray(gr.xi_weights(grid)) * zx
     dV = lambda f: volume_integral(f * zb, d["r"], d["r_e"], grid)  # noqa: E731
     nx, ne = d["r"].shape
@@ -468,7 +467,7 @@ def diagnostics(scene: MixedScene, u, args) -> dict:
         "viscous_dissipation": dV(2 * material.eta_s * jnp.sum(D * D, axis=(-2, -1))),
         "elastic": jnp.asarray(0.0), "polymer_dissipation": jnp.asarray(0.0),
         "max_speed": jnp.max(jnp.sqrt(d["vr"] ** 2 + d["vz"] ** 2)),
-        "neck_points": jnp.sum(h < 2 * jnp.min(h)),
+        "neck_points": _mesh.neck_points(h),
         "slope_max": jnp.max(jnp.abs(hx)),
         "mesh_jacobian_min": jnp.min(d["r_e"]),
         "reference_jacobian_min": jnp.min(d["R_e"]),
