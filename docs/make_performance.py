@@ -261,6 +261,31 @@ def _pinch(p):
     return out
 
 
+def _thinning(p):
+    sc = p["scene"]
+    rows = []
+    for part in ("forms", "upwind", "resolution", "mesh", "fene", "deborah", "slender"):
+        for x in p.get(part, []):
+            rows.append((x["label"], x["grid"], x["polymer_field"], x.get("mesh", ""),
+                         x["status"], P(x["t_final"]), x["h_min_reached"],
+                         P(x["decades_below_onset"], 2) if "decades_below_onset" in x else "",
+                         P(x["rate_over_entov_hinch"], 4) if "rate_over_entov_hinch" in x
+                         else "", P(x["tension_mid"], 3) if "tension_mid" in x else "",
+                         x["steps"], x["wall_s"]))
+    return [f"## The elasto-capillary thread\n\nOldroyd-B with G = {sc['G']}, lam = "
+            f"{sc['lam']}, eta_s = {sc['eta_s']}, eps = {sc['eps']} (De = 60, total Oh 3.16, "
+            "solvent fraction 0.25: Turkoz et al. 2018) and the same scene with FENE-P "
+            "(L^2 = 100) and lower Deborah numbers, each run to h_min = 1e-4 or where it stops. "
+            "*decades*: log10 of the onset's h_min over the smallest; *rate*: the fit of "
+            "ln h_min from the onset (the local rate below 1.1 / (3 lam) from then on) to "
+            "three times the final h_min, times 3 lam (1: Entov & Hinch 1997); *tension*: "
+            "G (A_zz - A_rr) h mid-thread at the end (1 in Entov & Hinch's balance). Grids "
+            "are n_eta x n_xi, 1D rows the slender-jet level.\n",
+            _table(["run", "grid", "polymer field", "mesh", "status", "t final",
+                    "h_min reached", "decades", "rate", "tension", "steps", "wall s"], rows),
+            _source("thinning", None, p)]
+
+
 def _solver(s):
     rows = [(r["grid"], r["block"], r["factor_s"], r.get("factor_two_ended_s"),
              r.get("lapack_band_factor_s"), r["solve_s"], r["backward_error"])
@@ -319,6 +344,9 @@ def render() -> str:
     pinch = _load("pinch")
     if pinch:
         parts += _pinch(pinch)
+    thinning = _load("thinning")
+    if thinning:
+        parts += _thinning(thinning)
     parts += _solver(_load("solver_core")) + _fitting(_load("fitting"), _load("rheometry"))
     mut = _load("mutations")
     if mut:

@@ -73,6 +73,9 @@ from .thread._mixed import MixedScene as MixedScene
 from .thread._mixed import MixedState as MixedState
 from .thread._mixed import collapse_mixed as collapse_mixed
 from .thread._mixed import collapse_mixed_fixed as collapse_mixed_fixed
+from .thread._slender import SlenderScene as SlenderScene
+from .thread._slender import SlenderState as SlenderState
+from .thread._slender import collapse_slender as collapse_slender
 
 __version__ = "0.1.0"
 

@@ -86,6 +86,7 @@ def _cache(tmp_path):
 CALLS = {
     "collapse": lambda tmp: _run(jv.collapse),
     "collapse_mixed": lambda tmp: _run(jv.collapse_mixed),
+    "collapse_slender": lambda tmp: _run(lambda m, n_eta, **kw: jv.collapse_slender(m, **kw)),
     "collapse_fixed": lambda tmp: _fixed(jv.collapse_fixed),
     "collapse_mixed_fixed": lambda tmp: _fixed(jv.collapse_mixed_fixed),
     "elastic_equilibrium": lambda tmp: _equilibrium(),

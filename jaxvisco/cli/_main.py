@@ -12,7 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..thread._defaults import EQUILIBRIUM, EULERIAN, MATERIAL, MIXED
+from ..thread._defaults import (
+    EQUILIBRIUM,
+    EULERIAN,
+    MATERIAL,
+    MESHES,
+    MIXED,
+    POLYMER_FIELDS,
+    SLENDER,
+)
 from ._fit import MODELS
 from ._util import CLIError, _probe, _write_json
 
@@ -269,7 +277,7 @@ FLAG = {"G": "--G", "lam": "--lam", "a": "--a", "L": "--L", "alpha": "--alpha", 
         "method": "--method", "model": "--model", "max_steps": "--max-steps",
         "energy_rtol": "--energy-rtol", "max_memory": "--max-memory",
         "output_dt": "--output-dt", "modes": "--modes", "mesh": "--mesh",
-        "decade_steps": "--decade-steps"}
+        "decade_steps": "--decade-steps", "fidelity": "--fidelity"}
 # what a resumed run may change: when it stops and how it saves
 RESUME_MAY_CHANGE = ("t_end", "max_steps", "checkpoint_every", "checkpoint_steps",
                      "checkpoint_dt", "max_memory", "cache_dir", "no_compile_cache")
@@ -280,6 +288,9 @@ ARG_NAMES = {name: flag[2:] for name, flag in LIBRARY_NAMES}
 # where method II's defaults differ from method I's (applied to what the user did not give)
 METHOD_DEFAULTS = {"mixed": {ARG_NAMES.get(k, k): v for k, v in MIXED.items()
                              if EULERIAN[k] != v}}
+# where the slender-jet level's defaults differ from method I's
+FIDELITY_DEFAULTS = {"1d": {ARG_NAMES.get(k, k): v for k, v in SLENDER.items()
+                            if EULERIAN[k] != v}}
 
 
 def _as_flags(message: str) -> str:
@@ -437,6 +448,7 @@ def _collapse(args) -> int:
     from ..thread._eulerian import Scene, collapse
     from ..thread._mixed import MixedScene, collapse_mixed
     from ..thread._plots import collapse_figures
+    from ..thread._slender import SlenderScene, collapse_slender
 
     resume = bool(args.resume)
     if resume:
@@ -454,22 +466,36 @@ def _collapse(args) -> int:
     else:
         out = Path(args.out)
         given = getattr(args, "_given", set())
-        for k, v in METHOD_DEFAULTS.get(args.method, {}).items():
+        if args.fidelity == "1d":
+            for flag, name in (("--method", "method"), ("--neta", "neta")):
+                if name in given:
+                    raise CLIError(f"{flag} applies to --fidelity 2d (the slender-jet level "
+                                   f"has no cross-section)")
+        defaults = FIDELITY_DEFAULTS.get(args.fidelity) or METHOD_DEFAULTS.get(args.method, {})
+        for k, v in defaults.items():
             if k not in given:
                 setattr(args, k, v)
-    method = args.method
+    slender = args.fidelity == "1d"
+    method = "slender" if slender else args.method
     if method == "mixed" and args.polymer_field != "auto":
         raise CLIError("--polymer-field applies to --method eulerian only (method II carries "
                        "the map)")
-    if args.decade_steps is not None and args.mesh != "moving":
-        raise CLIError("--decade-steps applies to --mesh moving (a thinning thread)")
+    if args.decade_steps is not None and args.mesh == "fixed":
+        raise CLIError("--decade-steps applies to --mesh moving or thinning (a thinning "
+                       "thread)")
+    if slender and args.polymer_field in ("labels", "sqrt-conformation"):
+        raise CLIError(f"--polymer-field {args.polymer_field} applies to --fidelity 2d; the "
+                       f"slender-jet level carries A or its logarithm")
     if args.model == "newtonian" and args.polymer_field != "auto":
         raise CLIError("--polymer-field does not apply to --model newtonian (no polymer)")
     if args.dt_max is not None and args.rtol is None:
         raise CLIError("--dt-max applies to adaptive steps: not with --rtol off")
     try:
         material = _thread_material(args)
-        if method == "mixed":  # its own checks (lam = inf, a = +-1)
+        if slender:
+            scene = SlenderScene(material, n_xi=args.nxi, eps=args.eps,
+                                 polymer_field=args.polymer_field, mesh=args.mesh)
+        elif method == "mixed":  # its own checks (lam = inf, a = +-1)
             scene = MixedScene(material, n_xi=args.nxi, n_eta=args.neta, eps=args.eps,
                                mesh=args.mesh)
         else:
@@ -503,7 +529,7 @@ def _collapse(args) -> int:
         what = (f"modes {args.modes}" if args.modes else "no polymer"
                 if args.model == "newtonian" else f"G = {args.G}, lam = {args.lam}")
         print(f"jaxvisco collapse ({method}): {args.model}, Oh = {args.Oh}, {what}, "
-              f"eps = {args.eps}, grid {args.neta} x {args.nxi}, "
+              f"eps = {args.eps}, grid {'1D' if slender else args.neta} x {args.nxi}, "
               f"dt = {args.dt}, t_end = {args.t_end}{' (resumed)' if resume else ''}; "
               f"compiling ...", flush=True)
         width, last = 30, [-1.0]
@@ -529,7 +555,11 @@ def _collapse(args) -> int:
                   progress=progress, output_dt=args.output_dt)
         try:
             more = {} if args.decade_steps is None else {"decade_steps": args.decade_steps}
-            if method == "mixed":
+            if slender:
+                kw.pop("n_eta")
+                run = collapse_slender(material, polymer_field=args.polymer_field,
+                                       mesh=args.mesh, **more, **kw)
+            elif method == "mixed":
                 run = collapse_mixed(material, mesh=args.mesh, **more, **kw)
             else:
                 run = collapse(material, polymer_field=args.polymer_field, mesh=args.mesh,
@@ -545,10 +575,11 @@ def _collapse(args) -> int:
                        delimiter=",", header=",".join(cols), comments="")
             written.append("output.csv")
         paths = collapse_figures(run, material, out)
-        summary = {"method": method, "model": args.model,
+        summary = {"method": method, "fidelity": args.fidelity, "model": args.model,
                    **({"modes": args.modes} if args.modes else
                       {k: getattr(args, k) for k in MODEL_FLAGS[args.model]}),
-                   "Oh": args.Oh, "eps": args.eps, "n_xi": args.nxi, "n_eta": args.neta,
+                   "Oh": args.Oh, "eps": args.eps, "n_xi": args.nxi,
+                   "n_eta": None if slender else args.neta,
                    "dt": args.dt, "rtol": args.rtol, "t_end": args.t_end,
                    "status": run.status, "reason": run.message,
                    "mesh": args.mesh,
@@ -560,8 +591,7 @@ def _collapse(args) -> int:
                    "volume_drift": float(H["volume"][-1] / H["volume"][0] - 1),
                    "unknowns_per_column": run.scene.block,
                    "polymer_field": ("map" if method == "mixed" else
-                                     "labels" if run.scene.labels else
-                                     "conformation" if run.scene.polymer else "none"),
+                                     run.scene.polymer_field),
                    "record": run.record}
         _write_json(out / "summary.json", summary)
     if run.status == "interrupted":
@@ -697,6 +727,10 @@ def _add_equilibrium(command) -> None:
 def _add_collapse(command) -> None:
     c = command("collapse", help="dynamics of the capillary thread: Eulerian (method I) "
                                  "or mixed Euler-Lagrange (method II)")
+    c.add_argument("--fidelity", default="2d", choices=("1d", "2d"),
+                   help="2d: the axisymmetric thread (--method); 1d: the slender-jet "
+                        "equations on the same scene and material (h, v and the "
+                        "conformation per axial point; default --nxi 801)")
     c.add_argument("--method", default="eulerian", choices=("eulerian", "mixed"),
                    help="eulerian: method I (any model, finite lam); mixed: method II, the "
                         "Lagrangian map (lam = inf or newtonian; works at --Oh 0)")
@@ -756,9 +790,11 @@ def _add_collapse(command) -> None:
     c.add_argument("--h-break", "--h-stop", type=positive, default=EULERIAN["h_break"],
                    help="status breakup once h_min falls below this (the summary gives the "
                         "extrapolated pinch time)")
-    c.add_argument("--mesh", default="fixed", choices=("fixed", "moving"),
-                   help="axial points: fixed and uniform (the Fig. 3 scene), or moving with "
-                        "the thread (equidistributed on its radius and slope: pinch-off)")
+    c.add_argument("--mesh", default="fixed", choices=MESHES,
+                   help="axial points: fixed and uniform (the Fig. 3 scene), moving with "
+                        "the thread (equidistributed on its radius and slope: pinch-off), or "
+                        "thinning (moving, weighted for a uniform thread and its corner at "
+                        "the drop: the elasto-capillary thread)")
     c.add_argument("--decade-steps", type=positive, default=None,
                    help="with --mesh moving: at least this many steps per decade of h_min "
                         "(default 20)")
@@ -771,10 +807,12 @@ def _add_collapse(command) -> None:
                    help="also checkpoint every this much simulated time")
     c.add_argument("--max-memory", type=positive, default=None,
                    help="GB the run may use (default: 80%% of this machine)")
-    c.add_argument("--polymer-field", default="auto",
-                   choices=("auto", "labels", "conformation"),
-                   help="lam = inf with a = +-1: advect the reference map (labels, stable at "
-                        "rest; the auto choice) or A itself (the paper's method I)")
+    c.add_argument("--polymer-field", default="auto", choices=POLYMER_FIELDS,
+                   help="what method I carries for the polymer: the reference map (labels: "
+                        "lam = inf with a = +-1 only, stable at rest), A itself (the paper's "
+                        "method I), or its square root or logarithm (positive definite, of "
+                        "order one while A grows by decades); auto: labels where they apply, "
+                        "the logarithm at finite --lam, else A")
     c.add_argument("--out", default="results/collapse", help="output folder")
     c.add_argument("--overwrite", **OVERWRITE)
     c.add_argument("--resume", help="continue the run saved in this folder (with a later "

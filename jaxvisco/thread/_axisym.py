@@ -207,6 +207,75 @@ def components(T):
     return jnp.stack([T[..., 0, 0], T[..., 0, 1], T[..., 1, 1], T[..., 2, 2]], -1)
 
 
+# --------------------------------------------------------------------------- conformation forms
+
+#: how method I may carry the conformation tensor: ``A`` itself, its symmetric square root
+#: ``b`` (``A = b b``, Balci et al. 2011) or its logarithm ``Psi`` (``A = exp(Psi)``,
+#: Fattal & Kupferman 2004); see :func:`conformation_of`.
+CONFORMATION_FORMS = ("direct", "sqrt", "log")
+
+
+def _cosh_sinhc(d2):
+    """``cosh(d)`` and ``sinh(d)/d`` as the entire functions of ``d2 = d^2`` they are (Taylor
+    series below d2 = 1e-6, where the next term is below 1e-28 relative), so that they and
+    their derivatives stay finite at ``d = 0``."""
+    small = d2 < 1e-6
+    d = jnp.sqrt(jnp.where(small, 1.0, d2))
+    c = jnp.where(small, 1 + d2 / 2 + d2**2 / 24 + d2**3 / 720, jnp.cosh(d))
+    s = jnp.where(small, 1 + d2 / 6 + d2**2 / 120 + d2**3 / 5040, jnp.sinh(d) / d)
+    return c, s
+
+
+def conformation_of(v, form: str):
+    """The conformation ``A`` (rr, rz, zz, tt) from the variable carried for it, ``v``
+    (..., 4): ``A = v`` (``"direct"``), ``A = b b`` with ``b`` symmetric (``"sqrt"``) or
+    ``A = exp(Psi)`` (``"log"``). The meridional exponential is the closed form of a
+    symmetric 2x2 block, ``exp(Psi) = e^m (cosh(d) I + sinh(d)/d (Psi - m I))`` with
+    ``m = tr Psi / 2`` and ``d^2 = ((Psi_rr - Psi_zz)/2)^2 + Psi_rz^2``: analytic in ``Psi``, so
+    autodiff's derivatives are exact; the hoop part is ``exp(Psi_tt)``. Both maps give a
+    positive semi-definite ``A`` (the log map a positive definite one) for any ``v``."""
+    if form == "direct":
+        return v
+    rr, rz, zz, tt = v[..., 0], v[..., 1], v[..., 2], v[..., 3]
+    if form == "sqrt":
+        return jnp.stack([rr * rr + rz * rz, rz * (rr + zz), zz * zz + rz * rz, tt * tt], -1)
+    if form != "log":
+        raise ValueError(f"form must be one of {CONFORMATION_FORMS}, got {form!r}")
+    m, q = (rr + zz) / 2, (rr - zz) / 2
+    c, s = _cosh_sinhc(q * q + rz * rz)
+    e = jnp.exp(m)
+    return jnp.stack([e * (c + s * q), e * s * rz, e * (c - s * q), jnp.exp(tt)], -1)
+
+
+def conformation_variable(A, form: str):
+    """The inverse of :func:`conformation_of` on a symmetric positive definite ``A``
+    (..., 4) (numpy: for initial states and tests; the positive square root and the
+    principal logarithm, by eigen-decomposition)."""
+    A = np.asarray(A, float)
+    if form == "direct":
+        return A
+    fn = {"sqrt": np.sqrt, "log": np.log}[form]
+    M = np.stack([np.stack([A[..., 0], A[..., 1]], -1), np.stack([A[..., 1], A[..., 2]], -1)],
+                 -2)
+    lam, Q = np.linalg.eigh(M)
+    V = np.einsum("...ij,...j,...kj->...ik", Q, fn(lam), Q)
+    return np.stack([V[..., 0, 0], V[..., 0, 1], V[..., 1, 1], fn(A[..., 3])], -1)
+
+
+def conformation_scale(v, form: str):
+    """``S`` (..., 4) with which the evolution residual of the carried variable is scaled,
+    ``S R S`` in place of ``R`` (a row scaling: Newton's iterates are unchanged, its residual
+    norm becomes relative): ``A^{-1/2}`` (``exp(-Psi/2)`` or ``b^{-1}``), so that the rows stay
+    of order one while ``A`` grows by decades; None for ``"direct"``."""
+    if form == "log":
+        return conformation_of(-0.5 * v, "log")
+    if form == "sqrt":
+        rr, rz, zz, tt = v[..., 0], v[..., 1], v[..., 2], v[..., 3]
+        det = rr * zz - rz * rz
+        return jnp.stack([zz / det, -rz / det, rr / det, 1 / tt], -1)
+    return None
+
+
 def surface_frame(r, r_xi, r_xixi, z_xi, z_xixi):
     """Outward normal ``(n_r, n_z)``, unit tangent ``(t_r, t_z)`` and twice the mean
     curvature ``kappa`` (eq. kappa) of the surface curve ``(r(xi), z(xi))`` of a body of

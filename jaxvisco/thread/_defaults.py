@@ -26,9 +26,18 @@ _RUN = {"eps": 0.05, "n_xi": 201, "n_eta": 9, "dt": 0.05, "t_end": 1000.0, "rtol
 
 EULERIAN = MappingProxyType(dict(_RUN))
 MIXED = MappingProxyType({**_RUN, "dt": 0.1, "t_end": 60.0, "rtol": None})
+# the slender-jet (1D) level: method I's run, on more axial points (a column is a few unknowns)
+SLENDER = MappingProxyType({**_RUN, "n_xi": 801})
 EQUILIBRIUM = MappingProxyType({"eps": 0.05, "n_xi": 301, "n_eta": 11, "G_start": 100.0})
 # the Fig. 3 material of the command line (a Python call is given its material)
 MATERIAL = MappingProxyType({"G": 0.0119, "Oh": 0.79, "lam": "inf"})
 
 # run options that :func:`jaxvisco.thread._threadrun.drive` holds for every method
 DRIVE = MappingProxyType({k: _RUN[k] for k in ("steady_window", "energy_rtol", "max_steps")})
+
+# how the axial points are placed (see jaxvisco.thread._mesh): fixed and uniform, moving for a
+# pinching neck, or moving with the weights of a thinning thread and its corner
+MESHES = ("fixed", "moving", "thinning")
+
+# what method I may carry for a polymer (see jaxvisco.thread._eulerian.Scene)
+POLYMER_FIELDS = ("auto", "labels", "conformation", "sqrt-conformation", "log-conformation")

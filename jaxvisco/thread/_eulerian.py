@@ -39,14 +39,18 @@ from .._config import ensure_x64
 from .._status import RunStatus
 from .._validate import _concrete, check
 from ..materials._kinematics import slip_velocity_gradient
-from ..materials._material import AbstractMaterial, MultiMode, Newtonian
+from ..materials._material import AbstractMaterial, MultiMode, Newtonian, OldroydB
 from ..solver import _bdf
 from ..solver import _grid as gr
 from ..solver import _local as lc
 from . import _mesh
 from ._axisym import (
+    CONFORMATION_FORMS,
     Thread,
     components,
+    conformation_of,
+    conformation_scale,
+    conformation_variable,
     deformation_conformation,
     graph_curvature,
     graph_gradient,
@@ -58,6 +62,7 @@ from ._axisym import (
     volume_integral,
 )
 from ._defaults import EULERIAN as _D
+from ._defaults import POLYMER_FIELDS
 from ._threadrun import (
     HISTORY,
     Collapse,
@@ -89,8 +94,14 @@ class Scene(eqx.Module, strict=True):
     every conformation is that of a deformation, so the discrete rest state cannot carry the
     incompatible surface modes of ``A`` that grow at the thread/drop junction (see
     ``benchmarks/rest_state.py``). ``"conformation"`` advects ``A`` itself (the paper's
-    method I, and the only choice for finite ``lam`` or ``|a| < 1``); ``"auto"`` picks
-    labels wherever they apply."""
+    method I, and the only choice for finite ``lam`` or ``|a| < 1``); ``"sqrt-conformation"``
+    and ``"log-conformation"`` carry its symmetric square root ``b`` (``A = b b``) or its
+    logarithm ``Psi`` (``A = exp(Psi)``) instead, which keep ``A`` positive definite and the
+    variable of order one while ``A`` grows by decades in a thinning thread (see
+    :func:`jaxvisco.thread._axisym.conformation_of`); ``"auto"`` picks labels wherever they
+    apply, the logarithm at finite ``lam`` (it held longest on the elasto-capillary thread,
+    ``benchmarks/thinning.py``, and is exactly the direct form in linear theory, since
+    ``exp'(0)`` is the identity), else ``A`` itself."""
 
     grid: gr.Grid
     eps: float = eqx.field(static=True)
@@ -101,20 +112,22 @@ class Scene(eqx.Module, strict=True):
     upper: bool = eqx.field(static=True)
     n_modes: int = eqx.field(static=True)
     mesh: _mesh.MovingMesh | None = eqx.field(static=True)
+    form: str = eqx.field(static=True)
 
     def __init__(self, material: AbstractMaterial | MultiMode, *, n_xi: int = 301,
                  n_eta: int = 11, eps: float = 0.05, polymer_field: str = "auto",
                  mesh="fixed"):
         self.mesh = _mesh.mesh_of(mesh)
+        if polymer_field not in POLYMER_FIELDS:
+            raise ValueError(f"polymer_field must be one of {POLYMER_FIELDS}, got "
+                             f"{polymer_field!r}")
+        self.form = _FORM.get(polymer_field, "direct")
         if isinstance(material, MultiMode):
             self._multi_mode(material, n_xi, n_eta, eps, polymer_field)
             return
         if not isinstance(material, AbstractMaterial):
             raise TypeError(f"material must be an AbstractMaterial or a MultiMode, got "
                             f"{type(material)}")
-        if polymer_field not in ("auto", "labels", "conformation"):
-            raise ValueError("polymer_field must be 'auto', 'labels' or 'conformation', got "
-                             f"{polymer_field!r}")
         thread = Thread(n_xi, n_eta, eps=eps)  # the same grid and validation as the solid
         self.grid = thread.grid
         self.eps = thread.eps
@@ -132,6 +145,8 @@ class Scene(eqx.Module, strict=True):
         self.labels = can if polymer_field == "auto" else polymer_field == "labels"
         self.upper = a is None or a > 0
         self.n_modes = 1
+        if polymer_field == "auto" and self.relax and not self.labels:
+            self.form = "log"
 
     def _multi_mode(self, material, n_xi, n_eta, eps, polymer_field):
         """A spectrum of modes: one conformation tensor per mode (labels do not apply: each
@@ -147,6 +162,8 @@ class Scene(eqx.Module, strict=True):
         self.relax = not all(lam is not None and math.isinf(lam) for lam in lams)
         self.solvent = oh is None or oh > 0.0
         self.n_modes = material.n_modes
+        if polymer_field == "auto" and self.relax:
+            self.form = "log"
 
     def state(self, u) -> "ThreadState":
         """The named fields of a state ``u`` (see :class:`ThreadState`)."""
@@ -156,6 +173,14 @@ class Scene(eqx.Module, strict=True):
         """This scene with ``eps = 0``: what its residual depends on (eps enters the initial
         state only), so scenes of equal structure share compiled code."""
         return scene_structure(self)
+
+    @property
+    def polymer_field(self) -> str:
+        """What the scene carries for the polymer: ``"labels"``, ``"conformation"``,
+        ``"sqrt-conformation"``, ``"log-conformation"`` or ``"none"``."""
+        if not self.polymer:
+            return "none"
+        return "labels" if self.labels else {v: k for k, v in _FORM.items()}[self.form]
 
     @property
     def n_polymer(self) -> int:
@@ -231,7 +256,8 @@ def _initial_state(scene: Scene, eps):
         ETA = jnp.asarray(grid.mesh()[1])
         P = jnp.stack([h[:, None] * ETA, jnp.broadcast_to(zm[:, None], (nx, ne))], -1)
     elif scene.polymer:
-        P = jnp.broadcast_to(jnp.asarray([1.0, 0.0, 1.0, 1.0] * scene.n_modes),
+        rest = conformation_variable(np.array([1.0, 0.0, 1.0, 1.0]), scene.form)
+        P = jnp.broadcast_to(jnp.asarray(np.tile(rest, scene.n_modes)),
                              (nx, ne, 4 * scene.n_modes))
     return scene.join(z, z, p, h, P, mesh)
 
@@ -240,8 +266,10 @@ def _initial_state(scene: Scene, eps):
 def _conformation(scene: Scene, u):
     ur, uz, p, h, P = scene.split(u)
     if not scene.labels:
-        return P if P is None or scene.n_modes == 1 else P.reshape(*P.shape[:2],
-                                                                   scene.n_modes, 4)
+        if P is None:
+            return None
+        A = conformation_of(P.reshape(*P.shape[:2], scene.n_modes, 4), scene.form)
+        return A[:, :, 0] if scene.n_modes == 1 else A
     grid = scene.grid
     zx, zb = _mesh.stretch(scene.mesh, scene.axial(u), grid)
     hx = gr.d_xi(h, grid, parity="even") / zx
@@ -265,6 +293,11 @@ def _label_conformation(R, Rx, Re, Zx, Ze, h, hx, eta, *, upper):
 
 _PAR_A = ("even", "odd", "even", "even")
 
+# the polymer_field values that carry the conformation, and the form each carries
+_FORM = {"conformation": "direct", "sqrt-conformation": "sqrt", "log-conformation": "log"}
+assert tuple(_FORM.values()) == CONFORMATION_FORMS
+assert POLYMER_FIELDS == ("auto", "labels", *_FORM)
+
 
 def make_local(scene: Scene):
     """The scene's residual in local form (:mod:`jaxvisco.solver._local`): ``(features, local,
@@ -281,7 +314,7 @@ def make_local(scene: Scene):
     S = ne - 1
     interior = tuple(range(1, ne - 1))
     polymer, solvent, labels = scene.polymer, scene.solvent, scene.labels
-    n_modes = scene.n_modes
+    n_modes, form = scene.n_modes, scene.form
     block = lambda start: tuple(range(start, start + ne))
     # the components of mode m's A (one mode: "A0" .. "A3", as before multi-mode scenes)
     a_name = lambda m, c: f"A{c}" if n_modes == 1 else f"A{m}.{c}"  # noqa: E731
@@ -321,6 +354,8 @@ def make_local(scene: Scene):
                                                           parity=_PAR_A[c]),
                           lc.Feature(n + "_e", cols, eta=D1),
                           lc.Feature(n + "_t", cols, rate=True)]
+                if moving:
+                    feats.append(lc.Feature(n + "_xxxx", cols, xi=4, parity=_PAR_A[c]))
     row_nodes = np.concatenate([np.arange(ne), np.arange(ne), np.arange(1, ne - 1), [S]]
                                + [[S]] * scene.n_mesh + [np.arange(ne)] * scene.n_polymer)
 
@@ -338,9 +373,10 @@ def make_local(scene: Scene):
             T = T + material.stress(_label_conformation(*q[8:13], h, hx, etak,
                                                         upper=scene.upper))
         elif polymer and n_modes == 1:
-            T = T + material.stress(tensor(q[8:12]))
+            T = T + material.stress(tensor(conformation_of(q[8:12], form)))
         elif polymer:  # MultiMode.stress sums the modes of A (n_modes, 3, 3)
-            T = T + material.stress(tensor(jnp.reshape(q[8:8 + NA], (n_modes, 4))))
+            v = jnp.reshape(q[8:8 + NA], (n_modes, 4))
+            T = T + material.stress(tensor(conformation_of(v, form)))
         return components(T)
 
     def local(d, t, material):
@@ -385,6 +421,7 @@ def make_local(scene: Scene):
             comp = lambda sfx: jnp.stack([d[a_name(m, c) + sfx] for m in range(n_modes)  # noqa: E731
                                           for c in range(4)], -1)
             A, A_x, A_e, At = comp(""), comp("_x"), comp("_e"), comp("_t")
+            A_xxxx = comp("_xxxx") if moving else None
             cols += [A[:, I, c] for c in range(NA)]
             cols_x += [A_x[:, I, c] for c in range(NA)]
             cols_e += [A_e[:, I, c] for c in range(NA)]
@@ -441,15 +478,26 @@ def make_local(scene: Scene):
                 d["ur"], d["ur_x"], d["ur_e"], d["uz_x"], d["uz_e"],
                 jnp.broadcast_to(hb, (nx, ne)), jnp.broadcast_to(hxb, (nx, ne)),
                 jnp.broadcast_to(eta[None, :], (nx, ne)))
-            rates = []
+            # DA/Dt through the carried variable v: A = phi(v), DA/Dt = phi'(v)[Dv/Dt]
+            Dv = material_rate(At, A_x, A_e)
+            if moving:  # upwind-biased, as the kinematic condition: no odd-even mode in xi
+                Dv = Dv + _mesh.upwinding(scene.mesh, A_xxxx, w[..., None],
+                                          raw["zm_x"][:, None, None], grid)
+            rows = []
             for m, mode in enumerate(material.modes if n_modes > 1 else (material,)):
                 La = jax.vmap(jax.vmap(lambda L, a=mode.a: slip_velocity_gradient(L, a)))(L)
-                At3 = tensor(A[..., 4 * m:4 * m + 4])
+                v, Dvm = A[..., 4 * m:4 * m + 4], Dv[..., 4 * m:4 * m + 4]
+                Am, DAm = jax.jvp(lambda v: conformation_of(v, form), (v,), (Dvm,))
+                At3 = tensor(Am)
                 rate = La @ At3 + At3 @ jnp.swapaxes(La, -1, -2)
                 if scene.relax:
                     rate = rate + mode.relaxation_rate(At3)
-                rates.append(components(rate))
-            R_A = material_rate(At, A_x, A_e) - jnp.concatenate(rates, -1)
+                R = tensor(DAm) - rate
+                scale = conformation_scale(v, form)
+                if scale is not None:
+                    R = tensor(scale) @ R @ tensor(scale)
+                rows.append(components(R))
+            R_A = jnp.concatenate(rows, -1)
             parts.append(R_A.transpose(0, 2, 1).reshape(nx, -1))
         return jnp.concatenate(parts, axis=1)
 
@@ -713,8 +761,21 @@ def _diagnosis(scene: Scene, u, material, hist) -> str:
         j = np.unravel_index(np.argmax(S), S.shape)[0]
         parts.append(f"largest polymer stress {S.max():.3g} at z = {xi[j]:.3g}")
     if h[-1] < 0.1 and rate < 0:
-        parts.append("the thread is pinching: the solution is breaking up")
+        if _never_breaks(material):
+            parts.append("a local pinch of an Oldroyd-B thread, which thins exponentially "
+                         "and never breaks: a defect of resolution (more axial points, "
+                         "n_xi / --nxi, or eta points where the thread meets the drop)")
+        else:
+            parts.append("the thread is pinching: the solution is breaking up")
     return ", ".join(parts)
+
+
+def _never_breaks(material) -> bool:
+    """Oldroyd-B at finite lam (every mode, for a spectrum): the polymer stress grows without
+    bound as the thread thins (A_zz ~ 1/(G h)), so the thread thins like exp(-t/(3 lam))
+    (Entov & Hinch 1997) and has no finite-time breakup."""
+    modes = material.modes if isinstance(material, MultiMode) else (material,)
+    return all(isinstance(m, OldroydB) and not math.isinf(float(m.lam)) for m in modes)
 
 
 def collapse_fixed(material: AbstractMaterial, *, eps, n_xi: int, n_eta: int, dt: float,

@@ -35,7 +35,10 @@ Contract:
   (``sqrt|kappa_2|`` for a sharp corner, ``beta`` for a flat one).
 - The kinematic condition of method I on a moving mesh is upwind-biased
   (:func:`upwinding`): the centred FD4 advection does not see the odd-even mode of h, which
-  grows in the steep junction of a pinching bridge on either mesh.
+  grows in the steep junction of a pinching bridge on either mesh. So is the advection of
+  method I's conformation variable (A, its square root or its logarithm): along a thinning
+  elasto-capillary thread its odd-even mode grew to +-30% of A_zz at the surface and broke
+  the run (``benchmarks/thinning.py``, part ``upwind``).
 - Chain rule on the mapping ``z = Z(xi)``: ``f_z = f_xi / Z_xi``,
   ``f_zz = (f_xixi - Z_xixi f_z) / Z_xi^2`` at fixed eta (:func:`to_physical`). A time
   derivative at fixed xi moves with the mesh: ``d_t f|_z = d_t f|_xi - Z_t f_z``, i.e. the
@@ -53,8 +56,7 @@ from ..solver import _grid as gr
 from ..solver import _local as lc
 from ..solver import _newton as nw
 from ._axisym import graph_curvature
-
-MESHES = ("fixed", "moving")
+from ._defaults import MESHES
 
 # the run options a moving mesh turns on unless given (:func:`jaxvisco.collapse`): a thinning
 # thread is followed in steps of equal ln h_min, and stops when its neck is under-resolved
@@ -97,14 +99,22 @@ class MovingMesh(eqx.Module, strict=True):
         return math.exp(1 / self.smoothing)
 
 
+#: the monitor of a thinning elasto-capillary thread: a uniform thread needs few points and
+#: its corner at the drop many, so the weight of 1/h^q is small and that of the slope of ln h
+#: large, and the spacing grades more gently into the corner (``smoothing = 4``: neighbouring
+#: spacings within 1.28; with 2 a ripple grew where the thread enters the corner).
+#: ``benchmarks/thinning.py``, part ``mesh``, measures what it buys.
+THINNING = MovingMesh(alpha=0.2, gamma=4.0, smoothing=4.0)
+
+
 def mesh_of(mesh) -> "MovingMesh | None":
-    """``"fixed"`` -> None, ``"moving"`` -> the default :class:`MovingMesh`, a
-    :class:`MovingMesh` as given; anything else a clear ``ValueError``."""
+    """``"fixed"`` -> None, ``"moving"`` -> the default :class:`MovingMesh`, ``"thinning"`` ->
+    :data:`THINNING`, a :class:`MovingMesh` as given; anything else a clear ``ValueError``."""
     if mesh is None or isinstance(mesh, MovingMesh):
         return mesh
     if mesh not in MESHES:
         raise ValueError(f"mesh must be one of {MESHES} or a MovingMesh, got {mesh!r}")
-    return MovingMesh() if mesh == "moving" else None
+    return {"moving": MovingMesh(), "thinning": THINNING}.get(mesh)
 
 
 def features(z_col: int, m_col: int) -> list:

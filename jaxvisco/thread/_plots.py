@@ -65,7 +65,19 @@ def collapse_figures(run, material, out) -> list:
     paths = [out / "h_min.png"]
     fig.savefig(paths[0], dpi=120)
     plt.close(fig)
-    if run.scene.polymer:
+    if run.scene.polymer and np.ndim(run.state().A) == 2:  # the slender-jet level
+        st = run.state()
+        S = np.asarray(_stress(material, jnp.asarray(st.A)))
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        for c, name in ((2, "zz"), (0, "rr")):
+            ax.semilogy(st.z, np.abs(S[:, c]) + 1e-300, label=f"|sigma_p,{name}|")
+        ax.set(xlabel="z", ylabel="polymer stress")
+        ax.legend()
+        fig.tight_layout()
+        paths.append(out / "stress.png")
+        fig.savefig(paths[1], dpi=120)
+        plt.close(fig)
+    elif run.scene.polymer:
         st = run.state()
         Zm, Rm = np.asarray(st.z), np.asarray(st.r)
         S = np.asarray(_stress(material, jnp.asarray(st.A)))

@@ -1,0 +1,123 @@
+"""The slender-jet (1D) level: its Jacobian, its linear theory, its energy budget and the
+elasto-capillary thread it follows over decades, and the CLI's ``--fidelity 1d``."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxvisco as jv
+from jaxvisco.solver import _banded as bd
+from jaxvisco.thread import _slender as sl
+
+
+def test_bad_input_is_refused():
+    with pytest.raises(TypeError, match="single-mode"):
+        sl.SlenderScene(jv.MultiMode([jv.OldroydB(0.1, 1.0)], eta_s=0.5))
+    with pytest.raises(ValueError, match="polymer_field must be one of"):
+        sl.SlenderScene(jv.OldroydB(0.1, 1.0, 0.5), polymer_field="labels")
+    with pytest.raises(ValueError, match="n_xi"):
+        sl.SlenderScene(jv.Newtonian(0.5), n_xi=4)
+    with pytest.raises(ValueError, match="eps"):
+        sl.SlenderScene(jv.Newtonian(0.5), eps=1.0)
+    with pytest.raises(ValueError, match="h_break"):
+        sl.collapse_slender(jv.Newtonian(0.5), h_break=-1.0)
+
+
+@pytest.mark.parametrize("material, kw", [
+    (jv.Newtonian(0.79), {}),
+    (jv.OldroydB(0.0395, 60.0, 0.79), {"mesh": "thinning"}),
+    (jv.FENEP(0.1, 5.0, 10.0, 0.5), {"polymer_field": "conformation"}),
+    (jv.JohnsonSegalman(0.1, 5.0, 0.8, 0.5), {})])
+def test_the_chain_rule_jacobian_is_exact(material, kw):
+    """Against a dense jacfwd of the residual at a random state: round-off (measured 1e-16
+    to 2.5e-16 relative)."""
+    scene = sl.SlenderScene(material, n_xi=11, eps=0.2, **kw)
+    rng = np.random.default_rng(0)
+    u0 = scene.initial_state()
+    u = u0 + 0.05 * jnp.asarray(rng.standard_normal(u0.shape))
+    ud = 0.1 * jnp.asarray(rng.standard_normal(u0.shape))
+    res, jac = sl.make_residual(scene), sl.make_jacobian(scene)
+    g, c = jnp.zeros((0,)), 12.5
+    J = np.asarray(bd.to_dense(jac(ud, u, g, 0.0, material, c)))
+    dense = np.asarray(jax.jacfwd(lambda v: res(ud + c * (v - u), v, g, 0.0, material)[0]
+                                  .ravel())(u)).reshape(u.size, u.size)
+    assert np.max(np.abs(J - dense)) < 1e-13 * np.max(np.abs(dense))
+
+
+def _growth(dt, n_xi=41, oh=0.79):
+    run = sl.collapse_slender(jv.Newtonian(oh), eps=1e-5, n_xi=n_xi, t_end=20.0, rtol=None,
+                              dt=dt, quiet=True)
+    assert run.status == "completed", run.message
+    t, a = run.history["t"], 1 - run.history["h_neck"]
+    i, j = np.searchsorted(t, [10 - 1e-9, 20 - 1e-9])
+    return np.log(a[j] / a[i]) / (t[j] - t[i]), run
+
+
+def test_linear_growth_follows_the_slender_jet_dispersion_relation():
+    """The 1D model linearised about the cylinder (Eggers & Dupont 1994, full curvature):
+    ``omega^2 + 3 Oh k^2 omega = k^2 (1 - k^2) / 2``; at k = 1/2 (the bridge's mode) and
+    Oh = 0.79, omega = 0.1297947. Measured from the neck's growth over 10 < t < 20 at eps =
+    1e-5 on 41 points: errors 2.0e-4, 3.2e-5 and 1.0e-5 at dt = 0.2, 0.1, 0.05 (BDF2: the
+    first halving gains 6.2x; what is left at dt = 0.05 is the grid's 8e-6 and the
+    amplitude's nonlinearity); the bound is 5e-5 at dt = 0.05. The volume moves by 3e-13."""
+    oh, k = 0.79, 0.5
+    omega = (-3 * oh * k**2 + np.sqrt(9 * oh**2 * k**4 + 2 * k**2 * (1 - k**2))) / 2
+    (s1, _), (s2, _), (s3, run) = (_growth(dt) for dt in (0.2, 0.1, 0.05))
+    assert abs(s3 / omega - 1) < 5e-5
+    assert abs(s1 / omega - 1) > 4 * abs(s2 / omega - 1)
+    H = run.history
+    assert abs(H["volume"][-1] / H["volume"][0] - 1) < 1e-10
+
+
+def test_the_elasto_capillary_thread_thins_over_four_decades():
+    """The De = 60 scene of method I's test (eta_s = 0.79, G = 0.0395, lam = 60, eps = 0.05)
+    on 401 axial points with the thinning mesh, to h_min = 1e-4 (status breakup at t = 1430,
+    about 20 s). The thinning rate approaches the Entov & Hinch 1/(3 lam) from above:
+    measured 1.0121, 1.0044 and 1.0019 times it over the decades below 0.1, 0.01 and 1e-3;
+    the bound is 1% on the last. The free energy falls by what viscosity and relaxation
+    dissipate, to 0.06% of the energy released (trapezoid rule in time over adaptive steps;
+    bound 1%), and the volume moves by 3.4e-5 (the non-conservative mass equation on the
+    moving mesh; bound 1e-4)."""
+    lam = 60.0
+    run = sl.collapse_slender(jv.OldroydB(0.0395, lam, 0.79), n_xi=401, mesh="thinning",
+                              t_end=3000.0, h_break=1e-4, energy_rtol=None, quiet=True)
+    assert run.status == "breakup", run.message
+    H = run.history
+    t, h = H["t"], H["h_min"]
+    rates = []
+    for lo, hi in ((1e-2, 1e-1), (1e-3, 1e-2), (1e-4, 1e-3)):
+        s = (h > lo) & (h < hi)
+        assert s.sum() > 20
+        rates.append(-np.polyfit(t[s], np.log(h[s]), 1)[0] * 3 * lam)
+    assert rates[0] > rates[1] > rates[2] > 1.0
+    assert rates[2] < 1.01
+    E = H["kinetic"] + H["elastic"] + H["surface"]
+    D = H["viscous_dissipation"] + H["polymer_dissipation"]
+    spent = np.sum(0.5 * (D[1:] + D[:-1]) * np.diff(t))
+    assert abs(E[-1] - E[0] + spent) < 1e-2 * (E[0] - E[-1])
+    assert abs(H["volume"][-1] / H["volume"][0] - 1) < 1e-4
+    # the conformation of the thread: A_zz grows like 1/h (Entov & Hinch), positive
+    st = run.state()
+    assert np.all(st.A[:, [0, 2, 3]] > 0) and st.A[0, 2] > 1e4
+
+
+def test_cli_fidelity_1d(tmp_path, capsys):
+    from jaxvisco.cli._main import main
+
+    out = tmp_path / "run"
+    assert main(["collapse", "--fidelity", "1d", "--model", "oldroyd-b", "--lam", "5",
+                 "--G", "0.1", "--nxi", "41", "--t-end", "5", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["fidelity"] == "1d" and s["method"] == "slender" and s["n_eta"] is None
+    assert s["polymer_field"] == "log-conformation" and s["unknowns_per_column"] == 5
+    assert s["status"] == "completed" and (out / "history.csv").is_file()
+    for argv, match in ((["--neta", "7"], "--neta applies to --fidelity 2d"),
+                        (["--method", "mixed"], "--method applies to --fidelity 2d"),
+                        (["--polymer-field", "labels"], "applies to --fidelity 2d")):
+        capsys.readouterr()
+        assert main(["collapse", "--fidelity", "1d", *argv, "--out",
+                     str(tmp_path / "x")]) == 2
+        assert match in capsys.readouterr().err
