@@ -18,6 +18,7 @@ nav:
   - Extending: extending.md
   - Performance and accuracy: performance.md
   - Notebooks:
+      - "Fig. 2: the thinning polymer thread": notebooks/fig2_thinning.ipynb
       - "Fig. 3: the collapse to the plateau": notebooks/fig3_collapse.ipynb
       - "Figs. 4-5: the elastic equilibrium": notebooks/fig4_5_equilibrium.ipynb
       - "Figs. 6-7: the Johnson-Segalman thread": notebooks/fig6_7_johnson_segalman.ipynb

@@ -24,6 +24,8 @@ ROOT = Path(__file__).resolve().parent.parent
 THREAD = ["tests/thread", "tests/solver", "tests/cli/test_defaults.py"]
 MATERIALS = ["tests/materials", "tests/rheometry"]
 MESH = ["tests/thread/test_moving_mesh.py", "tests/solver/test_local.py"]
+FORMS = ["tests/thread/test_conformation_forms.py"]
+SLENDER = ["tests/thread/test_slender.py"]
 
 # name: (file, the line as it is, the mutated line, the tests that should catch it)
 MUTATIONS = {
@@ -107,6 +109,30 @@ MUTATIONS = {
         "jaxvisco/thread/_mixed.py",
         'rel_z = zt - (F[..., 1, 0] * Rt + F[..., 1, 1] * Zt) - d["vz"]',
         'rel_z = -(F[..., 1, 0] * Rt + F[..., 1, 1] * Zt) - d["vz"]', MESH),
+    # the conformation's forms (issue 32) and the slender-jet level (issue 33)
+    "forms: exp map's off-diagonal with cosh": (
+        "jaxvisco/thread/_axisym.py",
+        "return jnp.stack([e * (c + s * q), e * s * rz, e * (c - s * q), jnp.exp(tt)], -1)",
+        "return jnp.stack([e * (c + s * q), e * c * rz, e * (c - s * q), jnp.exp(tt)], -1)",
+        FORMS),
+    "forms: D(variable)/Dt taken for DA/Dt": (
+        "jaxvisco/thread/_eulerian.py", "R = tensor(DAm) - rate", "R = tensor(Dvm) - rate",
+        FORMS),
+    "forms: conformation upwinding's sign": (
+        "jaxvisco/thread/_eulerian.py",
+        "Dv = Dv + _mesh.upwinding(scene.mesh, A_xxxx, w[..., None],",
+        "Dv = Dv - _mesh.upwinding(scene.mesh, A_xxxx, w[..., None],", FORMS),
+    "slender: Trouton factor 3 -> 1": (
+        "jaxvisco/thread/_slender.py",
+        'T, T_z = 3 * material.eta_s * vz, 3 * material.eta_s * d["v_xx"]',
+        'T, T_z = material.eta_s * vz, material.eta_s * d["v_xx"]', SLENDER),
+    "slender: tension's geometric term 2 h_z T / h -> h_z T / h": (
+        "jaxvisco/thread/_slender.py",
+        'momentum = d["v_t"] + w * vz + d["k_x"] - T_z - 2 * hz * T / h',
+        'momentum = d["v_t"] + w * vz + d["k_x"] - T_z - hz * T / h', SLENDER),
+    "slender: mass h v_z / 2 -> h v_z": (
+        "jaxvisco/thread/_slender.py", 'mass = d["h_t"] + w * hz + 0.5 * h * vz',
+        'mass = d["h_t"] + w * hz + h * vz', SLENDER),
     # the material core
     "material: slip gradient's second term": (
         "jaxvisco/materials/_kinematics.py",

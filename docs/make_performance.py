@@ -286,6 +286,49 @@ def _thinning(p):
             _source("thinning", None, p)]
 
 
+def _ladder(p):
+    out = ["## The fidelity ladder\n\nThe same scenes at the filament ODE (0D, "
+           "`jaxvisco.rheometry.caber` from the neck), the slender-jet level (1D, "
+           "`jv.collapse_slender`) and method I (2D). *first*: wall time of the first call of "
+           "its structure in the benchmark's process (with compilation, unless an earlier "
+           "scene of the same structure compiled it); *compiled*: a second call.\n"]
+    if "fig3" in p:
+        f = p["fig3"]
+        rows = [(x["level"], x["grid"], x["status"], P(x["plateau"]), P(x["plateau_error"], 3),
+                 x["t_h03"], x["wall_first_s"], x["wall_compiled_s"]) for x in f["rows"]]
+        out += [f"\nFig. 3 (Oldroyd-B, lam = inf): the plateau against the elastic "
+                f"equilibrium's {f['reference_plateau']}:\n",
+                _table(["level", "grid", "status", "plateau", "error", "t(h_min = 0.3)",
+                        "first s", "compiled s"], rows)]
+    for key, rows_in in p.get("newtonian", {}).items():
+        rows = [(x["level"], x["grid"], x["status"], x["h_min_final"], P(x["pinch_time"]),
+                 x["pinch_time_error"], x.get("rate_1e-4_1e-3"), x.get("rate_1e-6_1e-5"),
+                 x["wall_first_s"], x["wall_compiled_s"]) for x in rows_in]
+        out += [f"\nNewtonian bridge, {key} (the pinch time against 2D on 401 x 9; "
+                "`-Oh dh_min/dt` over two decades of h_min):\n",
+                _table(["level", "grid", "status", "h_min reached", "pinch time", "error",
+                        "rate 1e-4..1e-3", "rate 1e-6..1e-5", "first s", "compiled s"], rows)]
+    if "thinning" in p:
+        th = p["thinning"]
+        head = ["level", "grid", "status", "t final", "h_min reached", "rate 1e-3..1e-2"]
+        head += [f"error t={t:g}" for t in th["times"]] + ["first s", "compiled s"]
+        rows = [(x["level"], x["grid"], x["status"], P(x["t_final"]), x["h_min_final"],
+                 x["rate_1e-3_1e-2"], *[x["relative_error_at"][f"{t:g}"] for t in th["times"]],
+                 x["wall_first_s"], x["wall_compiled_s"]) for x in th["rows"]]
+        out += ["\nThe elasto-capillary thread (De = 60): h_min relative to 2D on 401 x 9 at "
+                "the times given; the rate times 3 lam:\n", _table(head, rows)]
+    if "batch" in p:
+        b = p["batch"]
+        out.append(f"\n{b['n']} 1D runs as one `jax.vmap`-ed program: "
+                   f"{_fmt(b['batch_compiled_s'])} s compiled against "
+                   f"{_fmt(b['sequential_compiled_s'])} s one by one (ratio "
+                   f"{_fmt(b['ratio_batch_over_sequential'])}; the same results to "
+                   f"{_fmt(b['max_difference'])}; all Newton solves converged: "
+                   f"{_fmt(b['all_converged'])}).\n")
+    out.append(_source("ladder", None, p))
+    return out
+
+
 def _solver(s):
     rows = [(r["grid"], r["block"], r["factor_s"], r.get("factor_two_ended_s"),
              r.get("lapack_band_factor_s"), r["solve_s"], r["backward_error"])
@@ -347,6 +390,9 @@ def render() -> str:
     thinning = _load("thinning")
     if thinning:
         parts += _thinning(thinning)
+    ladder = _load("ladder")
+    if ladder:
+        parts += _ladder(ladder)
     parts += _solver(_load("solver_core")) + _fitting(_load("fitting"), _load("rheometry"))
     mut = _load("mutations")
     if mut:

@@ -32,6 +32,17 @@ CHECKS = {
         13: lambda ns: float(abs(ns["c"].compliance - ns["J"]).max()) < 1e-8,
         15: lambda ns: _spectrum_recovered(ns) is None,
     },
+    "fig2_thinning.ipynb": {
+        # "the thread radius is observed to thin exponentially, with a rate of decay
+        # 1/(3 lambda)": measured 1.0142 (2D, 0.01 < h_min < 0.1) and 1.0019 (1D,
+        # 1e-4 < h_min < 1e-3) times 1/(3 lam), approaching it from above; bounds 5% and 1%
+        # (those of tests/thread); 2D stops at the corner (h_min 0.0033), 1D reaches 1e-4
+        1: lambda ns: (abs(ns["rate2"] - 1) < 0.05 and abs(ns["rate1"] - 1) < 0.01
+                       and ns["run1"].status == "breakup" and ns["run2"].h_min.min() < 0.01),
+        # the polymer carries the thread's tension G (A_zz - A_rr) h mid-thread: the two
+        # levels agree to 2.7% (measured 1.866 and 1.817); bound 5%
+        3: lambda ns: abs(ns["tension2"] / ns["tension1"] - 1) < 0.05,
+    },
     "fig3_collapse.ipynb": {
         # "the solution becomes stationary ... the velocity goes to zero"
         1: lambda ns: ns["run"].status == "steady" and ns["run"].history["max_speed"][-1] < 1e-5,
@@ -64,13 +75,13 @@ CHECKS = {
     "fig6_7_johnson_segalman.ipynb": {
         # "a steady state only for the affine case a = 1 while for the other cases the
         # numerical solution breaks": a = 1 on the Fig. 3 plateau (0.1799), a = 0.9 and 0.7
-        # stop thinning below 0.06 (measured 0.0507 and 0.0411, by the energy monitor)
+        # stop thinning below 0.06 (measured 0.0504 and 0.0354, by the energy monitor)
         1: lambda ns: (ns["runs"][1.0].status == "steady"
                        and abs(ns["runs"][1.0].h_min[-1] - 0.1799) < 1e-3
                        and all(ns["runs"][a].status != "steady" and ns["runs"][a].h_min[-1] < 0.06
                                for a in (0.9, 0.7))),
-        # Fig. 7: sigma_zz peaks at the thinnest section and dominates (measured 509 against
-        # 26.5 for |sigma_zr|, 8.7 for |sigma_rr|)
+        # Fig. 7: sigma_zz peaks at the thinnest section and dominates (measured 519 against
+        # 27.0 for |sigma_zr|, 8.8 for |sigma_rr|)
         3: lambda ns: (abs(ns["h_at_peak"] - ns["st"].h.min()) < 1e-12
                        and all(np.abs(ns["S"][..., 1, 1]).max()
                                > 10 * np.abs(ns["S"][..., i, j]).max()

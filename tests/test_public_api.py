@@ -89,6 +89,8 @@ CALLS = {
     "collapse_slender": lambda tmp: _run(lambda m, n_eta, **kw: jv.collapse_slender(m, **kw)),
     "collapse_fixed": lambda tmp: _fixed(jv.collapse_fixed),
     "collapse_mixed_fixed": lambda tmp: _fixed(jv.collapse_mixed_fixed),
+    "collapse_slender_fixed": lambda tmp: _fixed(
+        lambda m, n_eta, **kw: jv.collapse_slender_fixed(m, **kw)),
     "elastic_equilibrium": lambda tmp: _equilibrium(),
     "fit": lambda tmp: _fit(),
     "fit_loss": lambda tmp: _fit_loss(),

@@ -429,6 +429,66 @@ def _interrupt_now(signum, frame):
     raise KeyboardInterrupt
 
 
+def _filament(args) -> int:
+    """``--fidelity 0d``: the filament balance of the CaBER protocol
+    (:func:`jaxvisco.rheometry.caber`) from the scene's neck, R0 = 1 - eps, at rest with
+    A = I: the thinning of a cylinder, no bridge and no drops. history.csv (t, h_min),
+    summary.json and h_min.png as for the other levels; no checkpoint (it takes seconds)."""
+    given = getattr(args, "_given", set())
+    for name in ("method", "neta", "nxi", "mesh", "polymer_field", "resume", "decade_steps",
+                 "dt", "rtol", "dt_max", "checkpoint_every", "checkpoint_steps",
+                 "checkpoint_dt", "output_dt"):
+        if name in given:
+            raise CLIError(f"{FLAG.get(name, '--' + name.replace('_', '-'))} does not apply "
+                           f"to --fidelity 0d (the filament ODE of the CaBER protocol)")
+    import jaxvisco.rheometry as rheometry
+
+    out = Path(args.out)
+    try:
+        material = _thread_material(args)
+    except ValueError as e:
+        raise CLIError(_as_flags(str(e))) from None
+    _check_out(out, overwrite=args.overwrite, resume=False)
+    ts = np.linspace(0.0, args.t_end, 4001)
+    try:
+        c = rheometry.caber(material, ts, R0=1 - args.eps, r_min=args.h_break / (1 - args.eps))
+    except ValueError as e:
+        raise CLIError(_as_flags(str(e))) from None
+    R = np.asarray(c.radius)
+    keep = np.isfinite(R) & (R > 0)
+    t_break = float(c.t_breakup)
+    status = ("failed" if not bool(c.success) else
+              "breakup" if np.isfinite(t_break) else "completed")
+    out.mkdir(parents=True, exist_ok=True)
+    np.savetxt(out / "history.csv", np.column_stack([ts[keep], R[keep]]), delimiter=",",
+               header="t,h_min", comments="")
+    summary = {"method": "filament", "fidelity": "0d", "model": args.model,
+               **({"modes": args.modes} if args.modes else
+                  {k: getattr(args, k) for k in MODEL_FLAGS[args.model]}),
+               "Oh": args.Oh, "eps": args.eps, "t_end": args.t_end, "status": status,
+               "reason": {"failed": "the ODE solver stopped early (its step limit); the radii "
+                                    "it reached are kept",
+                          "breakup": f"h_min < {args.h_break:g} at t = {t_break:.6g}",
+                          "completed": f"reached t = {args.t_end:g}"}[status],
+               "t_final": float(ts[keep][-1]), "h_min_final": float(R[keep][-1]),
+               "pinch_time": t_break if np.isfinite(t_break) else "inf"}
+    _write_json(out / "summary.json", summary)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.semilogy(ts[keep], R[keep])
+    ax.set(xlabel="t", ylabel="h_min", title=f"filament (0D): {status}")
+    fig.tight_layout()
+    fig.savefig(out / "h_min.png", dpi=120)
+    plt.close(fig)
+    print(f"jaxvisco collapse (0d): {status} at t = {summary['t_final']:.6g}, h_min = "
+          f"{summary['h_min_final']:.4g}; wrote {out}/history.csv, summary.json, h_min.png")
+    return 0 if status != "failed" else 3
+
+
 def cmd_collapse(args) -> int:
     # until the run's own handlers take over (they stop after a step and save), SIGINT and
     # SIGTERM end the launch cleanly: the lock is released and nothing half-written stays
@@ -450,6 +510,8 @@ def _collapse(args) -> int:
     from ..thread._plots import collapse_figures
     from ..thread._slender import SlenderScene, collapse_slender
 
+    if args.fidelity == "0d":
+        return _filament(args)
     resume = bool(args.resume)
     if resume:
         out = Path(args.resume)
@@ -727,10 +789,11 @@ def _add_equilibrium(command) -> None:
 def _add_collapse(command) -> None:
     c = command("collapse", help="dynamics of the capillary thread: Eulerian (method I) "
                                  "or mixed Euler-Lagrange (method II)")
-    c.add_argument("--fidelity", default="2d", choices=("1d", "2d"),
+    c.add_argument("--fidelity", default="2d", choices=("0d", "1d", "2d"),
                    help="2d: the axisymmetric thread (--method); 1d: the slender-jet "
                         "equations on the same scene and material (h, v and the "
-                        "conformation per axial point; default --nxi 801)")
+                        "conformation per axial point; default --nxi 801); 0d: the "
+                        "filament ODE of the CaBER protocol from the neck (1 - eps)")
     c.add_argument("--method", default="eulerian", choices=("eulerian", "mixed"),
                    help="eulerian: method I (any model, finite lam); mixed: method II, the "
                         "Lagrangian map (lam = inf or newtonian; works at --Oh 0)")

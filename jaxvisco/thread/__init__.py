@@ -1,6 +1,7 @@
 """The capillary thread: the shared axisymmetric geometry (``_axisym``), the elastic
-equilibrium (Lagrangian), method I (Eulerian, ``_eulerian``) and method II (mixed
-Euler-Lagrange, ``_mixed``), the slender-jet level (1D, ``_slender``), their run driver (``_threadrun``) and figures (``_plots``).
+equilibrium (Lagrangian), method I (Eulerian, ``_eulerian``), method II (mixed
+Euler-Lagrange, ``_mixed``) and the slender-jet level (1D, ``_slender``), their run driver
+(``_threadrun``) and figures (``_plots``).
 It builds on :mod:`jaxvisco.solver` and :mod:`jaxvisco.materials`; no method imports
 another."""
 
@@ -22,3 +23,4 @@ from ._mixed import collapse_mixed_fixed as collapse_mixed_fixed
 from ._slender import SlenderScene as SlenderScene
 from ._slender import SlenderState as SlenderState
 from ._slender import collapse_slender as collapse_slender
+from ._slender import collapse_slender_fixed as collapse_slender_fixed

@@ -57,7 +57,7 @@ from ._axisym import (
 from ._defaults import SLENDER as _D
 from ._threadrun import HISTORY, Collapse, SceneResidual, check_run_options, drive, pinch_text
 
-__all__ = ["SLENDER_HISTORY", "SlenderScene", "collapse_slender"]
+__all__ = ["SLENDER_HISTORY", "SlenderScene", "collapse_slender", "collapse_slender_fixed"]
 
 SLENDER_HISTORY = HISTORY + ("slope_max",)
 
@@ -366,3 +366,23 @@ def collapse_slender(material: AbstractMaterial, *, eps: float = _D["eps"],
                  checkpoint_every=checkpoint_every, resume=resume, progress=progress,
                  scene=scene, material=material, reference=scene.initial_state(0.0),
                  **run_options)
+
+
+def collapse_slender_fixed(material: AbstractMaterial, *, eps, n_xi: int, dt: float,
+                           n_steps: int, polymer_field: str = "auto", newton: dict | None = None):
+    """``n_steps`` BDF2 steps of size ``dt`` of the slender-jet scene from rest (fixed mesh),
+    inside ``lax.scan`` with ``jax.checkpoint`` per step and implicit-function derivatives at
+    each Newton solve, as :func:`jaxvisco.collapse_fixed`: differentiable with respect to the
+    material's parameters and ``eps``, and ``jax.vmap``-able over them (a batch of runs in one
+    program). Returns the 3-tuple ``(t, h, codes)``: ``t`` (n_steps + 1,), ``h`` (n_steps + 1,
+    n_xi) and the Newton result codes of the steps (check them: a failed step is not
+    retried)."""
+    from ..solver import _bdf
+
+    scene = SlenderScene(material, n_xi=n_xi, eps=0.0, polymer_field=polymer_field)
+    u0 = scene.initial_state(eps)
+    ts, us, _, codes = _bdf.integrate_fixed(Residual(scene), u0, jnp.zeros((0,)), material,
+                                            t0=0.0, dt=dt, n_steps=n_steps,
+                                            newton={"chord": False, **(newton or {})})
+    h = jnp.concatenate([u0[None, :, 0], us[:, :, 0]], axis=0)
+    return jnp.concatenate([jnp.zeros(1), ts]), h, codes

@@ -121,3 +121,78 @@ def test_cli_fidelity_1d(tmp_path, capsys):
         assert main(["collapse", "--fidelity", "1d", *argv, "--out",
                      str(tmp_path / "x")]) == 2
         assert match in capsys.readouterr().err
+
+
+def _rate(H, oh, lo, hi):
+    s = (H["h_min"] > lo) & (H["h_min"] <= hi)
+    assert s.sum() >= 4
+    return -oh * np.polyfit(H["t"][s], H["h_min"][s], 1)[0]
+
+
+def _bins(k0, k1):
+    """Half decades of h_min: ``(10^-(k/2 + 1/2), 10^-(k/2))`` for k0 <= k < k1."""
+    return [(10 ** -(k / 2 + 0.5), 10 ** -(k / 2)) for k in range(k0, k1)]
+
+
+def test_newtonian_pinch_follows_the_similarity_laws_to_1e6():
+    """The Newtonian bridge at the slender-jet level on the moving mesh to h_min = 1e-6
+    (the 1D similarity solutions are solutions of these very equations); ``-Oh dh_min/dt``
+    fitted over each half decade of h_min.
+
+    Oh = 100 (201 points, 8 s): the Stokes law 0.0709 (Papageorgiou 1995), measured
+    0.0703-0.0708 from h = 0.1 to 10^-4.5 (the same on 401 points); bound 1%. Below that it
+    drifts down (0.0698, 0.0685, 0.0659; also the same on 401 points), the start of the
+    crossover to the viscous-inertial law that holds as h -> 0 at any finite Oh.
+    Oh = 0.79 (401 points, 2 s): the viscous-inertial law 0.0304 (Eggers 1993), approached
+    in a damped oscillation: measured 0.0311, 0.0307, 0.0302, 0.0306, 0.0303, 0.0304, 0.0304
+    over the half decades from 10^-2.5 down (on 201 points the last falls to 0.0289, with 24
+    points in the neck against 45); bounds 3%, and 1% on the last three."""
+    stokes = sl.collapse_slender(jv.Newtonian(100.0), n_xi=201, mesh="moving", h_break=1e-6,
+                                 t_end=4000.0, energy_rtol=None, quiet=True)
+    assert stokes.status == "breakup", stokes.message
+    for lo, hi in _bins(2, 9):
+        assert _rate(stokes.history, 100.0, lo, hi) == pytest.approx(0.0709, rel=0.01)
+    inertial = sl.collapse_slender(jv.Newtonian(0.79), n_xi=401, mesh="moving", h_break=1e-6,
+                                   t_end=100.0, energy_rtol=None, quiet=True)
+    assert inertial.status == "breakup", inertial.message
+    rates = [_rate(inertial.history, 0.79, lo, hi) for lo, hi in _bins(5, 12)]
+    assert all(r == pytest.approx(0.0304, rel=0.03) for r in rates), rates
+    assert all(r == pytest.approx(0.0304, rel=0.01) for r in rates[-3:]), rates
+
+
+def test_a_batch_of_runs_is_one_vmapped_program():
+    """``collapse_slender_fixed`` under ``jax.vmap`` over the modulus (three Oldroyd-B threads,
+    31 points, 20 steps): the batch equals the runs one by one to round-off, every Newton
+    solve converged, and the threads differ (the stiffer thins less)."""
+    def neck(G):
+        t, h, codes = jv.collapse_slender_fixed(jv.OldroydB(G, 60.0, 0.79), eps=0.05,
+                                                n_xi=31, dt=0.5, n_steps=20)
+        return h[:, 0], codes
+
+    Gs = jnp.asarray([0.02, 0.05, 0.1])
+    hb, cb = jax.jit(jax.vmap(neck))(Gs)
+    one = jax.jit(neck)
+    hs = jnp.stack([one(G)[0] for G in Gs])
+    assert bool(jnp.all(cb == 0))
+    np.testing.assert_allclose(hb, hs, rtol=0, atol=1e-12)
+    assert float(hb[0, -1]) < float(hb[1, -1]) < float(hb[2, -1]) < 0.95
+
+
+def test_cli_fidelity_0d(tmp_path, capsys):
+    """The filament ODE from the neck: a Newtonian filament thins linearly at
+    ``R' = -1 / (6 Oh)`` (:func:`jaxvisco.rheometry.caber`), so from R0 = 0.95 it breaks at
+    h = 1e-3 at t = 6 Oh (0.95 - 1e-3)."""
+    from jaxvisco.cli._main import main
+
+    out = tmp_path / "f"
+    assert main(["collapse", "--fidelity", "0d", "--model", "newtonian", "--Oh", "0.5",
+                 "--h-stop", "1e-3", "--t-end", "5", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["fidelity"] == "0d" and s["status"] == "breakup"
+    assert s["pinch_time"] == pytest.approx(6 * 0.5 * (0.95 - 1e-3), rel=1e-6)
+    H = np.loadtxt(out / "history.csv", delimiter=",", skiprows=1)
+    assert H.shape[1] == 2 and H[0, 1] == pytest.approx(0.95)
+    capsys.readouterr()
+    assert main(["collapse", "--fidelity", "0d", "--nxi", "5", "--out",
+                 str(tmp_path / "x")]) == 2
+    assert "--nxi does not apply to --fidelity 0d" in capsys.readouterr().err
