@@ -224,3 +224,23 @@ def assemble(features, local, row_nodes, u_dot, u, grid: gr.Grid,
     return bd.BandedJacobian(bands=bands, ug=jnp.zeros((n, b, 0), u.dtype),
                              gu=jnp.zeros((0, n, b), u.dtype), gg=jnp.zeros((0, 0), u.dtype),
                              periodic=grid.periodic)
+
+
+def local_residual(features, local, grid: gr.Grid):
+    """``residual(u_dot, u, g, t, args) -> (R, [])`` of the local form ``local(phi, t, args)``
+    (no global unknowns), for :func:`jaxvisco.solver._bdf.integrate`."""
+
+    def residual(u_dot, u, g, t, args):
+        return local(evaluate(features, u_dot, u, grid), t, args), jnp.zeros((0,), u.dtype)
+
+    return residual
+
+
+def local_jacobian(features, local, row_nodes, grid: gr.Grid):
+    """``jacobian(u_dot, u, g, t, args, c)``: the block-banded ``dR/du + c dR/du_dot`` of
+    :func:`local_residual`'s residual by the chain rule (:func:`assemble`)."""
+
+    def jacobian(u_dot, u, g, t, args, c):
+        return assemble(features, lambda phi: local(phi, t, args), row_nodes, u_dot, u, grid, c)
+
+    return jacobian

@@ -510,13 +510,7 @@ def make_residual(scene: Scene):
     (see the module docstring): the local form of :func:`make_local` evaluated on the state;
     no global unknowns."""
     feats, local, _ = make_local(scene)
-    grid = scene.grid
-
-    def residual(u_dot, u, g, t, material):
-        R = local(lc.evaluate(feats, u_dot, u, grid), t, material)
-        return R, jnp.zeros((0,), u.dtype)
-
-    return residual
+    return lc.local_residual(feats, local, scene.grid)
 
 
 def make_jacobian(scene: Scene):
@@ -524,13 +518,7 @@ def make_jacobian(scene: Scene):
     :func:`make_residual` by the chain rule on its local form
     (:func:`jaxvisco.solver._local.assemble`)."""
     feats, local, row_nodes = make_local(scene)
-    grid = scene.grid
-
-    def jacobian(u_dot, u, g, t, material, c):
-        return lc.assemble(feats, lambda phi: local(phi, t, material), row_nodes, u_dot, u,
-                           grid, c)
-
-    return jacobian
+    return lc.local_jacobian(feats, local, row_nodes, scene.grid)
 
 
 def linearise(scene: Scene, u, material):

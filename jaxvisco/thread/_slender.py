@@ -263,24 +263,15 @@ def make_local(scene: SlenderScene):
 
 
 def make_residual(scene: SlenderScene):
+    """``residual(u_dot, u, g, t, material)`` of the scene's local form."""
     feats, local, _ = make_local(scene)
-    grid = scene.grid
-
-    def residual(u_dot, u, g, t, material):
-        return local(lc.evaluate(feats, u_dot, u, grid), t, material), jnp.zeros((0,), u.dtype)
-
-    return residual
+    return lc.local_residual(feats, local, scene.grid)
 
 
 def make_jacobian(scene: SlenderScene):
+    """Its block-banded Jacobian ``dR/du + c dR/du_dot`` by the chain rule."""
     feats, local, row_nodes = make_local(scene)
-    grid = scene.grid
-
-    def jacobian(u_dot, u, g, t, material, c):
-        return lc.assemble(feats, lambda phi: local(phi, t, material), row_nodes, u_dot, u,
-                           grid, c)
-
-    return jacobian
+    return lc.local_jacobian(feats, local, row_nodes, scene.grid)
 
 
 def Residual(scene: SlenderScene) -> SceneResidual:
