@@ -12,6 +12,8 @@ axisymmetric (2D, method I) levels, what each costs and where each is wrong.
 - thinning: the elasto-capillary De = 60 thread (G = 0.0395, lam = 60, Oh = 0.79): h_min at
   t = 100, 200, 300, 400, 500, 600 against 2D on 401 x 9 (the thinning mesh), and the
   Entov-Hinch rate;
+- js: the Johnson-Segalman thread of Figs. 6-7 (a = 0.9, lam = inf): h_min at t = 10, 20, 30
+  against 2D on 401 x 9, and where each level stops;
 - batch: 64 runs of the 1D level as one vmapped program against 64 sequential runs.
 
 0D is :func:`jaxvisco.rheometry.caber` started from the neck (R0 = 1 - eps, at rest, A = I): a
@@ -166,6 +168,29 @@ def part_thinning():
     return {"times": times, "rows": rows}
 
 
+def part_js():
+    """The Johnson-Segalman thread of Figs. 6-7 (a = 0.9, lam = inf, G = 0.0119, Oh = 0.79):
+    h_min at t = 10, 20, 30 against 2D on 401 x 9 (moving mesh), and where each level stops."""
+    mat = jv.JohnsonSegalman(G=0.0119, lam=float("inf"), a=0.9, eta_s=0.79)
+    times = [10.0, 20.0, 30.0]
+    rows = []
+    for level, n_xi in (("2d", 401), ("2d", 201), ("1d", 401)):
+        r, row = level_run(level, mat, n_xi=n_xi, mesh="moving", t_end=200.0, h_break=1e-4,
+                           twice=level == "1d")
+        H = r.history
+        row["reason"] = r.message
+        row["h_min_at"] = {f"{t:g}": (float(np.interp(t, H["t"], H["h_min"]))
+                                      if t <= H["t"][-1] else None) for t in times}
+        rows.append(row)
+    ref = rows[0]["h_min_at"]
+    for x in rows:
+        x["relative_error_at"] = {k: (v / ref[k] - 1 if v is not None and ref[k] is not None
+                                      else None) for k, v in x["h_min_at"].items()}
+        print(f"js {x['level']} {x['grid']}: {x['status']} t {x['t_final']:.2f} h_min "
+              f"{x['h_min_final']:.3g} errors {x['relative_error_at']}", flush=True)
+    return {"times": times, "rows": rows}
+
+
 def part_batch(n=64):
     """``n`` 1D runs (Oldroyd-B, lam = 60, G log-spaced over [0.02, 0.1], 101 points, 100
     fixed steps of 0.5) as one ``jax.vmap``-ed program and one by one, compiled."""
@@ -195,7 +220,7 @@ def part_batch(n=64):
 
 
 PARTS = {"fig3": part_fig3, "newtonian": part_newtonian, "thinning": part_thinning,
-         "batch": part_batch}
+         "js": part_js, "batch": part_batch}
 
 
 def main():

@@ -317,6 +317,15 @@ def _ladder(p):
                  x["wall_first_s"], x["wall_compiled_s"]) for x in th["rows"]]
         out += ["\nThe elasto-capillary thread (De = 60): h_min relative to 2D on 401 x 9 at "
                 "the times given; the rate times 3 lam:\n", _table(head, rows)]
+    if "js" in p:
+        js = p["js"]
+        head = ["level", "grid", "status", "t final", "h_min final"]
+        head += [f"error t={t:g}" for t in js["times"]] + ["first s", "compiled s"]
+        rows = [(x["level"], x["grid"], x["status"], P(x["t_final"]), x["h_min_final"],
+                 *[x["relative_error_at"][f"{t:g}"] for t in js["times"]],
+                 x["wall_first_s"], x["wall_compiled_s"]) for x in js["rows"]]
+        out += ["\nThe Johnson-Segalman thread of Figs. 6-7 (a = 0.9, lam = inf): h_min "
+                "relative to 2D on 401 x 9:\n", _table(head, rows)]
     if "batch" in p:
         b = p["batch"]
         out.append(f"\n{b['n']} 1D runs as one `jax.vmap`-ed program: "
