@@ -196,3 +196,21 @@ def test_cli_fidelity_0d(tmp_path, capsys):
     assert main(["collapse", "--fidelity", "0d", "--nxi", "5", "--out",
                  str(tmp_path / "x")]) == 2
     assert "--nxi does not apply to --fidelity 0d" in capsys.readouterr().err
+
+
+def test_the_grid_error_falls_at_fourth_order():
+    """A strongly deformed Oldroyd-B bridge (lam = 5, G = 0.1, eps = 0.2, to t = 8 with the
+    same fixed steps of 0.02 on every grid, so that the time error cancels in the
+    differences) on 21, 41, 81 and 161 points: the distance of h_min and h_bulge from the
+    161-point run falls at the FD4 order (measured orders 3.99, 4.08 and 4.00, 4.09); the
+    bound is 3.5."""
+    mat = jv.OldroydB(0.1, 5.0, 0.79)
+    out = {}
+    for n in (21, 41, 81, 161):
+        run = sl.collapse_slender(mat, eps=0.2, n_xi=n, t_end=8.0, rtol=None, dt=0.02,
+                                  quiet=True)
+        assert run.status == "completed", run.message
+        out[n] = np.array([run.history["h_min"][-1], run.history["h_bulge"][-1]])
+    e = np.array([np.abs(out[n] - out[161]) for n in (21, 41, 81)])
+    orders = np.log2(e[:-1] / e[1:])
+    assert np.all(orders > 3.5), orders
