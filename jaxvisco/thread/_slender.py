@@ -160,10 +160,16 @@ class SlenderState(eqx.Module, strict=True):
         return self.z
 
 
+def _components(P):
+    """The carried variable (rr, rz, zz, tt) of a uniaxial state from ``P = (rr, zz)``
+    (..., 2): no shear, the hoop component equal to the radial one."""
+    rr, zz = P[..., 0], P[..., 1]
+    return jnp.stack([rr, jnp.zeros_like(rr), zz, rr], -1)
+
+
 def _diagonal(P, form):
     """``A`` (..., 4) of the carried diagonal variables ``P = (rr, zz)`` (..., 2)."""
-    rr, zz = P[..., 0], P[..., 1]
-    return conformation_of(jnp.stack([rr, jnp.zeros_like(rr), zz, rr], -1), form)
+    return conformation_of(_components(P), form)
 
 
 @eqx.filter_jit
@@ -247,7 +253,7 @@ def make_local(scene: SlenderScene):
             if scene.relax:
                 rate = rate + material.relaxation_rate(A3)
             R = tensor(DA) - rate
-            scale = conformation_scale(jnp.stack([P[:, 0], o, P[:, 1], P[:, 0]], -1), form)
+            scale = conformation_scale(_components(P), form)
             if scale is not None:
                 R = tensor(scale) @ R @ tensor(scale)
             Rc = components(R)
