@@ -92,6 +92,8 @@ _LAZY = {
     "fit_spectrum": "fitting._spectrum",
     "predict": "fitting._fit",
     "rheometry": None,
+    "WindowFit": "fitting._thinning",
+    "window_fit": "fitting._thinning",
 }
 
 

@@ -23,14 +23,15 @@ fit_spectrum invariants lower_convected maxwell_modes parameter_names predict rh
 shear_gradient shear_modulus slip_convected slip_velocity_gradient solve_flow
 upper_convected""".split()
 
-# what each part may import: the command line over both halves; fitting over rheometry over
-# materials; the thread over the solver core and the materials; the base modules under all
+# what each part may import: the command line over both halves; fitting over rheometry and
+# the thread (a thinning experiment runs the thread scene); the thread over the solver core and
+# the materials; the base modules under all
 BASE = {"_config", "_validate", "_status", "_compile_cache"}
 ALLOWED = {
     "base": set(),
     "materials": {"base"},
     "rheometry": {"base", "materials"},
-    "fitting": {"base", "materials", "rheometry"},
+    "fitting": {"base", "materials", "rheometry", "solver", "thread"},
     "solver": {"base"},
     "thread": {"base", "materials", "solver"},
     "cli": {"base", "materials", "rheometry", "fitting", "solver", "thread", "top"},

@@ -12,7 +12,7 @@ import pytest
 
 import jaxvisco as jv
 
-LAZY = ("fit", "fit_loss", "fit_spectrum", "predict")  # loaded on first use
+LAZY = ("fit", "fit_loss", "fit_spectrum", "predict", "window_fit")  # loaded on first use
 FIG3 = jv.OldroydB(0.1, float("inf"), 0.79)
 SHORT = dict(eps=0.05, n_xi=21, n_eta=7, dt=0.5, t_end=1.0, rtol=None)  # other tests' scene
 A = jnp.diag(jnp.array([2.0, 0.5, 1.0]))
@@ -66,6 +66,12 @@ def _predict():
     assert set(out) == {"g_storage", "g_loss"}
 
 
+def _window_fit():
+    t = np.linspace(0.0, 30.0, 31)
+    w = jv.window_fit(t, np.exp(-t / 6.0))  # h = exp(-t / (3 lam)), lam = 2
+    assert isinstance(w, jv.WindowFit) and abs(w.lambda_E - 2.0) < 1e-12 and w.points == 31
+
+
 def _equilibrium():
     res = jv.elastic_equilibrium([100.0, 50.0], n_xi=61, n_eta=9)  # test_equilibrium's
     assert isinstance(res, jv.Continuation) and res.status == "completed"
@@ -96,6 +102,7 @@ CALLS = {
     "fit_loss": lambda tmp: _fit_loss(),
     "fit_spectrum": lambda tmp: _fit_spectrum(),
     "predict": lambda tmp: _predict(),
+    "window_fit": lambda tmp: _window_fit(),
     "solve_flow": lambda tmp: _solve_flow(),
     "enable_compilation_cache": _cache,
     "UCM": lambda tmp: isinstance(jv.UCM(1.0, 2.0), jv.OldroydB) or pytest.fail("UCM"),

@@ -27,6 +27,7 @@ from .. import _compile_cache
 from .._config import ensure_x64
 from ..materials._material import AbstractMaterial, get_parameter, replace_parameters
 from ..rheometry import _protocols as rh
+from . import _thinning as th
 
 # protocol name -> (x name, function, required options, observables)
 PROTOCOLS = {
@@ -39,10 +40,11 @@ PROTOCOLS = {
     "caber": ("t", rh.caber, (), ("radius",)),
     "creep": ("t", rh.creep, ("stress",), ("strain", "compliance", "rate")),
     "laos": ("t", rh.laos, ("strain", "omega"), ("sigma_xy", "n1", "n2")),
+    "thinning": ("t", th.thinning_h_min, (), ("h_min",)),
 }
 _OPTIONAL = {"caber": ("gamma", "R0", "capillary_factor")}
 _TIME_PROTOCOLS = {"startup-shear", "startup-extension", "step-strain", "caber", "creep",
-                   "laos"}
+                   "laos", "thinning"}
 
 
 class Experiment(eqx.Module, strict=True):
@@ -52,6 +54,13 @@ class Experiment(eqx.Module, strict=True):
     ``options`` holds the protocol's settings: ``rate`` for start-up tests, ``strain`` for a
     step strain, ``stress`` for creep, ``strain`` (amplitude) and ``omega`` for LAOS,
     ``gamma``/``R0``/``capillary_factor`` for CaBER.
+
+    ``"thinning"``: the minimum radius ``h_min`` (``data`` may be the array itself) of the
+    thread scene of :func:`jaxvisco.collapse` at times ``t``, in the scene's units, predicted
+    by a run of the scene at ``fidelity="0d"``, ``"1d"`` (the default) or ``"2d"``; options
+    ``eps``, ``t0`` (the data time at which the scene starts; both may be fitted by naming
+    them in :func:`fit`), ``t_end``, ``n_xi``, ``n_eta`` and ``dt``
+    (:mod:`jaxvisco.fitting._thinning`).
     """
 
     protocol: str = eqx.field(static=True)
@@ -69,19 +78,21 @@ class Experiment(eqx.Module, strict=True):
                 raise ValueError(f"protocol {protocol!r} needs the option {opt}=...")
         allowed = set(required) | set(_OPTIONAL.get(protocol, ()))
         for opt in options:
-            if opt not in allowed:
+            if opt not in allowed and protocol != "thinning":
                 raise ValueError(f"protocol {protocol!r} takes no option {opt!r}")
+        if not isinstance(data, dict) and len(observables) == 1:
+            data = {observables[0]: data}
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 1 or x.size == 0:
             raise ValueError(f"{xname} must be a non-empty 1D array")
         _check_abscissa(protocol, xname, x)
-        for opt in ("rate", "strain", "stress"):
+        for opt in ("rate", "strain", "stress") if protocol != "thinning" else ():
             if opt in options:
                 v = float(options[opt])
                 if not np.isfinite(v) or v == 0:
                     raise ValueError(f"{opt} must be finite and non-zero for {protocol!r}, "
                                      f"got {v} (a test at {opt} 0 measures nothing)")
-        for opt in ("gamma", "R0", "omega"):
+        for opt in ("gamma", "R0", "omega") if protocol != "thinning" else ():
             if opt in options and not (np.isfinite(float(options[opt]))
                                        and float(options[opt]) > 0):
                 raise ValueError(f"{opt} must be positive and finite, got {options[opt]}")
@@ -111,11 +122,15 @@ class Experiment(eqx.Module, strict=True):
             for k, v in sigma.items():
                 if not np.all(np.asarray(v) > 0):
                     raise ValueError(f"sigma[{k!r}] must be positive")
+        if protocol == "thinning":
+            h = np.asarray(clean["h_min"]) if "h_min" in clean else None
+            self.options = th.thinning_options(options, x, h)
+        else:
+            self.options = {k: float(v) for k, v in options.items()}
         self.protocol = protocol
         self.x = jnp.asarray(x)
         self.data = clean
         self.sigma = sigma
-        self.options = {k: float(v) for k, v in options.items()}
 
 
 # data beyond this magnitude cannot be fitted: squared residuals of the optimiser overflow
@@ -145,9 +160,14 @@ def _check_abscissa(protocol, xname, x):
 
 
 def predict(model: AbstractMaterial, experiment: Experiment, *, adjoint=None,
-            solver=None) -> dict:
-    """The model's prediction of each observable of ``experiment``."""
+            solver=None, scene: dict | None = None) -> dict:
+    """The model's prediction of each observable of ``experiment``; for a thinning
+    experiment ``scene`` may set its ``eps`` and ``t0`` (traced values)."""
     _, fn, _, _ = PROTOCOLS[experiment.protocol]
+    if experiment.protocol == "thinning":
+        h = fn(model, experiment.x, options=experiment.options, adjoint=adjoint,
+               **(scene or {}))
+        return {"h_min": h}
     kw = dict(experiment.options)
     if experiment.protocol != "saos" and solver is not None:
         kw["solver"] = solver
@@ -211,7 +231,9 @@ def _default_bounds(model, name):
 
 def _transform(name, bounds, model):
     base = _split(name)[0]
-    lo, hi = bounds.get(name, bounds.get(base, _default_bounds(model, base)))
+    default = (th.SCENE_PARAMETERS[base] if base in th.SCENE_PARAMETERS
+               else _default_bounds(model, base))
+    lo, hi = bounds.get(name, bounds.get(base, default))
     if lo is None and hi is None:
         return _Transform("identity", 0.0, 0.0)
     if hi is None:
@@ -323,9 +345,30 @@ def _split(name):
     return (base, int(k) - 1) if at else (base, None)
 
 
+def _is_scene(name):
+    return _split(name)[0] in th.SCENE_PARAMETERS
+
+
+def experiment_scenes(names, theta, experiments):
+    """The scene parameters (``t0``, ``eps``) of each experiment: a shared one in every
+    thinning experiment, a ``NAME@k`` one in experiment ``k`` only; ``{}`` for the others."""
+    out = [{} for _ in experiments]
+    for n, v in zip(names, theta):
+        base, k = _split(n)
+        if base not in th.SCENE_PARAMETERS:
+            continue
+        for i, e in enumerate(experiments):
+            if e.protocol == "thinning" and k in (None, i):
+                out[i][base] = v
+    return out
+
+
 def experiment_models(model, names, theta, n_experiments):
     """The material of each experiment: the shared parameters ``names`` (values ``theta``)
-    replaced in all, a ``NAME@k`` one in experiment ``k`` only."""
+    replaced in all, a ``NAME@k`` one in experiment ``k`` only (scene parameters, ``t0`` and
+    ``eps``, are not the material's and are left out)."""
+    kept = [(n, v) for n, v in zip(names, theta) if not _is_scene(n)]
+    names, theta = [n for n, _ in kept], [v for _, v in kept]
     shared = {n: v for n, v in zip(names, theta) if _split(n)[1] is None}
     base = replace_parameters(model, shared) if shared else model
     own = [{} for _ in range(n_experiments)]
@@ -366,9 +409,9 @@ def _residual_fn(model, names, transforms, experiments, adjoint, solver=None,
 
     def from_theta(theta, count_missing=False):
         out, missing = [], 0
-        for m, exp in zip(experiment_models(model, names, theta, len(experiments)),
-                          experiments):
-            pred = predict(m, exp, adjoint=adjoint, solver=solver)
+        for m, scene, exp in zip(experiment_models(model, names, theta, len(experiments)),
+                                 experiment_scenes(names, theta, experiments), experiments):
+            pred = predict(m, exp, adjoint=adjoint, solver=solver, scene=scene)
             # A trial point without a prediction (no steady state, breakup) costs as if the
             # prediction were 0, with zero gradient, so the optimiser backs away from it.
             out.extend(jnp.where(jnp.isfinite(pred[n]), pred[n], 0.0) - exp.data[n]
@@ -510,7 +553,7 @@ def fit(
                              f"1 to {len(experiments)})")
         if k is not None and b in names:
             raise ValueError(f"{b} is fitted both shared and per experiment ({n})")
-    theta0 = [get_parameter(model, _split(n)[0]) for n in names]
+    theta0 = [_start(model, experiments, n) for n in names]
     transforms = [_transform(n, bounds, model) for n in names]
     u0 = []
     for n, t, v in zip(names, transforms, theta0):
@@ -549,7 +592,8 @@ def fit(
     r, J, missing = _compile_cache.call(_residual_and_jacobian, model, experiments, theta,
                                         names, solver, weighting)
     models = experiment_models(model, names, theta, len(experiments))
-    shared = {n: v for n, v in zip(names, theta) if _split(n)[1] is None}
+    shared = {n: v for n, v in zip(names, theta)
+              if _split(n)[1] is None and not _is_scene(n)}
     fitted = replace_parameters(model, shared) if shared else model
     missing = int(missing)
     message = "converged" if bool(converged) else "did not converge within max_steps"
@@ -595,6 +639,23 @@ def fit(
         method=method,
         message=message,
     )
+
+
+def _start(model, experiments, name):
+    """The starting value of a fitted name: the material's parameter, or a thinning
+    experiment's scene parameter (``t0``, ``eps``: the first thinning experiment's for a shared
+    one)."""
+    base, k = _split(name)
+    if base not in th.SCENE_PARAMETERS:
+        return get_parameter(model, base)
+    which = range(len(experiments)) if k is None else [k]
+    for i in which:
+        if experiments[i].protocol == "thinning":
+            return jnp.asarray(experiments[i].options[base], jnp.float64)
+    where = ("no experiment is" if k is None
+             else f"experiment {k + 1} is {experiments[k].protocol}, not")
+    raise ValueError(f"{name} is a parameter of the thinning scene, and {where} a thinning "
+                     f"experiment")
 
 
 def _covariance(J, theta, s2, rank_rtol):
