@@ -338,6 +338,48 @@ def _ladder(p):
     return out
 
 
+def _thinning_fit(p):
+    out = ["## Material parameters from a thinning thread\n\n`Experiment(\"thinning\", ...)` "
+           "fitted through each level of the ladder (issue 34). The data: h_min of the De = 60 "
+           "thread by method I"]
+    if "data" in p:
+        d = p["data"]
+        out[0] += (f" on 9 x 201 (moving mesh) at {len(d['t'])} times from {_fmt(d['t'][0])} to "
+                   f"{_fmt(d['t'][-1])}, h_min {_fmt(d['h_min_201'][0])} to "
+                   f"{_fmt(d['h_min_201'][-1])}; against 9 x 401 its largest relative "
+                   f"difference is {_fmt(d['grid_difference'])}; with 1% Gaussian noise")
+    t = p.get("truth", {})
+    out[0] += (". Truth " + ", ".join(f"{k} = {_fmt(v)}" for k, v in t.items()) + ", started "
+               "20% off. *error/se*: the error in standard errors; *first*: the fit with "
+               "compilation; *compiled*: a second fit from the same start.\n")
+    names = list(t)
+    if "fits" in p:
+        rows = [(x["level"], x["points"], x["t_max"],
+                 *[f"{_fmt(x['values'][n], 4)} ± {_fmt(x['stderr'][n], 2)}" for n in names],
+                 *[P(x["error_percent"][n], 3) for n in names],
+                 *[P(x["error_in_stderr"][n], 2) for n in names], x["steps"],
+                 x["wall_first_s"], x["wall_compiled_s"]) for x in p["fits"]]
+        out.append(_table(["level", "points", "t max", *names, *[f"{n} error %" for n in names],
+                           *[f"{n} error/se" for n in names], "LM steps", "first s",
+                           "compiled s"], rows))
+    if "window" in p:
+        w = p["window"]
+        out.append(f"\nThe classical window line fit of the same data: lambda_E = "
+                   f"{_fmt(w['lambda_E'], 4)} ± {_fmt(w['stderr'], 2)} "
+                   f"({_fmt(w['error_percent'], 3)}% from lam) over t in "
+                   f"[{_fmt(w['window'][0])}, {_fmt(w['window'][1])}] ({w['rule']}).\n")
+    if "elastic" in p:
+        x = p["elastic"]
+        out.append(f"\nAn elastic bridge (lam = inf, the Fig. 3 scene, method I 9 x 201 to t = "
+                   f"{_fmt(x['t_max'])}, plateau h_min {_fmt(x['plateau_data'], 4)}, 1% noise) "
+                   f"fitted through the 1D level: "
+                   + ", ".join(f"{n} = {_fmt(x['values'][n], 4)} ± {_fmt(x['stderr'][n], 2)} "
+                               f"({_fmt(x['error_percent'][n], 3)}%)" for n in x["values"])
+                   + f"; {x['steps']} LM steps, {_fmt(x['wall_compiled_s'])} s compiled.\n")
+    out.append(_source("thinning_fit", None, p))
+    return out
+
+
 def _solver(s):
     rows = [(r["grid"], r["block"], r["factor_s"], r.get("factor_two_ended_s"),
              r.get("lapack_band_factor_s"), r["solve_s"], r["backward_error"])
@@ -402,6 +444,9 @@ def render() -> str:
     ladder = _load("ladder")
     if ladder:
         parts += _ladder(ladder)
+    tf = _load("thinning_fit")
+    if tf:
+        parts += _thinning_fit(tf)
     parts += _solver(_load("solver_core")) + _fitting(_load("fitting"), _load("rheometry"))
     mut = _load("mutations")
     if mut:

@@ -1,7 +1,8 @@
 """Write the example data sets of this folder (run from the repository root:
 ``python examples/make_data.py``; ``--out DIR`` writes them elsewhere).
 
-Every file is synthetic: computed by ``jaxvisco.rheometry`` from the material named in its
+Every file is synthetic: computed by ``jaxvisco.rheometry`` (``thinning.csv``: by the
+thinning experiment's filament level) from the material named in its
 first comment line, with relative Gaussian noise of the stated size from a fixed seed, so
 that a fit of it has a known answer. ``rheometer_export.txt`` holds the SAOS data of
 ``saos.csv`` as a rheometer's export writes them (tab-separated, a units row, kPa, Hz and
@@ -22,6 +23,8 @@ CARREAU = jv.CarreauYasuda(10.0, 0.1, 1.0, 2.0, 0.5)
 CARREAU_TEXT = "CarreauYasuda(eta0=10, eta_inf=0.1, lam=1, a=2, n=0.5)"
 OLDROYD = jv.OldroydB(2.0, 1.5, eta_s=0.1)
 OLDROYD_TEXT = "OldroydB(G=2, lam=1.5, eta_s=0.1)"
+THREAD = jv.OldroydB(G=0.0395, lam=60.0, eta_s=0.79)
+THREAD_TEXT = "OldroydB(G=0.0395, lam=60, eta_s=0.79)"
 SPECTRUM_G = (1e3, 300.0, 100.0, 30.0)
 SPECTRUM_LAM = (1e-3, 1e-2, 1e-1, 1.0)
 
@@ -86,6 +89,15 @@ def make(out: Path) -> list[Path]:
     p = out / "laos.csv"
     _write(p, f"LAOS at strain 2, omega 3 rad/s from rest of {OLDROYD_TEXT}, no noise",
            ["t", "sigma_xy", "n1"], [tl, la.sigma_xy, la.n1])
+    written.append(p)
+    # the thinning thread: h_min(t) of the elasto-capillary scene's filament (0D level), in the
+    # scene's units (R0, sqrt(rho R0^3 / gamma))
+    tt = np.linspace(1.0, 200.0, 40)
+    exp = jv.Experiment("thinning", tt, np.ones_like(tt), fidelity="0d")
+    p = out / "thinning.csv"
+    _write(p, f"h_min of a thinning thread, the filament (0D) of {THREAD_TEXT} from R0 = 0.95, "
+              f"in units R0 and sqrt(rho R0^3 / gamma), 1% noise", ["t", "h_min"],
+           [tt, _noisy(rng, jv.predict(THREAD, exp)["h_min"], 0.01)])
     written.append(p)
     return written
 

@@ -14,7 +14,8 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 FILES = {"startup_rate0.3.csv": "startup-shear", "startup_rate1.csv": "startup-shear",
          "startup_rate3.csv": "startup-shear", "saos.csv": "saos",
          "rheometer_export.txt": "saos", "flow.csv": "steady-shear",
-         "saos_spectrum.csv": "saos", "creep.csv": "creep", "laos.csv": "laos"}
+         "saos_spectrum.csv": "saos", "creep.csv": "creep", "laos.csv": "laos",
+         "thinning.csv": "thinning"}
 
 
 def test_every_example_file_reads_as_its_protocol():

@@ -204,7 +204,13 @@ def _build_model(name, values):
 # options each protocol takes in a --data spec; "temperature" is a label for the report
 PROTOCOL_OPTIONS = {"startup-shear": ("rate",), "startup-extension": ("rate",),
                     "step-strain": ("strain",), "caber": ("gamma", "R0"),
-                    "creep": ("stress",), "laos": ("strain", "omega")}
+                    "creep": ("stress",), "laos": ("strain", "omega"),
+                    "thinning": ("fidelity", "eps", "t0", "t_end", "nxi", "neta", "dt", "rho",
+                                 "gamma", "R0")}
+# a thinning data set's conditions as the collapse command names them -> the Experiment's
+THINNING_NAMES = {"nxi": "n_xi", "neta": "n_eta", "t-end": "t_end"}
+# the thinning scene's parameters that --fit may name beside the material's
+SCENE_PARAMETERS = ("t0", "eps")
 LABEL_OPTIONS = ("temperature",)
 
 
@@ -217,6 +223,8 @@ def _experiment(path, protocol: str, options: dict, where: str, columns=None):
     if protocol not in PROTOCOLS:
         raise CLIError(f"{where}: unknown protocol {protocol!r}; choose from "
                        f"{', '.join(PROTOCOLS)}")
+    if protocol == "thinning":
+        return _thinning_experiment(path, options, where, columns)
     allowed = PROTOCOL_OPTIONS.get(protocol, ())
     for k in options:
         if k not in allowed and k not in LABEL_OPTIONS:
@@ -245,12 +253,58 @@ def _experiment(path, protocol: str, options: dict, where: str, columns=None):
         raise CLIError(f"{path}: {e}") from None
 
 
+def _thinning_experiment(path, options, where, columns=None):
+    """A thinning data set: columns t and h_min in the scene's units (R0 and
+    sqrt(rho R0^3 / gamma)), or in SI with the conditions rho, gamma and R0 (converted here);
+    the scene's conditions as the collapse command names them (nxi, neta, dt, t-end) and
+    fidelity, eps, t0."""
+    import jaxvisco
+
+    options = {THINNING_NAMES.get(k, k): v for k, v in options.items()}
+    allowed = [THINNING_NAMES.get(k, k) for k in PROTOCOL_OPTIONS["thinning"]]
+    for k in options:
+        if k not in allowed and k not in LABEL_OPTIONS:
+            raise CLIError(f"{where}: {k} does not apply to protocol thinning (it takes "
+                           f"{', '.join(PROTOCOL_OPTIONS['thinning'])})")
+    si = {k: options.pop(k) for k in ("rho", "gamma", "R0") if k in options}
+    if si and len(si) != 3:
+        raise CLIError(f"{where}: data in SI need all of rho, gamma and R0 (given: "
+                       f"{', '.join(si)})")
+    for k, v in si.items():
+        if not (math.isfinite(v) and v > 0):
+            raise CLIError(f"{where}: {k} must be positive and finite")
+    x, cols = read_csv(path, "thinning", columns=columns)
+    data, sigma = split_errors(cols)
+    if si:
+        T = math.sqrt(si["rho"] * si["R0"] ** 3 / si["gamma"])
+        x = x / T
+        data = {k: v / si["R0"] for k, v in data.items()}
+        sigma = None if sigma is None else {k: v / si["R0"] for k, v in sigma.items()}
+    physical = {k: v for k, v in options.items() if k not in LABEL_OPTIONS}
+    try:
+        return jaxvisco.Experiment("thinning", x, data, sigma=sigma, **physical)
+    except ValueError as e:
+        raise CLIError(f"{path}: {e}") from None
+
+
 def _data_spec(spec: str):
-    """``PATH:PROTOCOL[:name=value,...]`` -> (path, protocol, options)."""
+    """``PATH:PROTOCOL[:name=value,...]`` -> (path, protocol, options); a thinning data set's
+    ``fidelity`` is a word (0d, 1d, 2d)."""
     parts = spec.split(":")
     if len(parts) < 2 or not parts[0] or not parts[1]:
         raise CLIError(f"--data {spec}: expected PATH:PROTOCOL[:name=value,...]")
-    options = _assignments(":".join(parts[2:]), f"--data {spec}") if len(parts) > 2 else {}
+    text = ":".join(parts[2:]) if len(parts) > 2 else ""
+    words = {}
+    if parts[1] == "thinning" and text:
+        items = []
+        for item in text.split(","):
+            k, eq, v = item.partition("=")
+            if eq and k.strip() == "fidelity":
+                words["fidelity"] = v.strip()
+            else:
+                items.append(item)
+        text = ",".join(items)
+    options = {**_assignments(text, f"--data {spec}"), **words}
     return Path(parts[0]), parts[1], options
 
 
@@ -408,6 +462,8 @@ def cmd_fit(args) -> int:
         base, at, k = n.partition("@")
         if base in mode_names or (modes == "auto" and _numbered(base)):
             continue  # a mode's parameter (refused below with --modes auto)
+        if base in SCENE_PARAMETERS:
+            continue  # the thinning scene's (refused by the fit without thinning data)
         if base not in fields:
             raise CLIError(f"model {args.model} has no parameter {base!r} "
                            f"({', '.join(fields)})")
@@ -423,6 +479,9 @@ def cmd_fit(args) -> int:
         raise CLIError(f"{', '.join(numbered)}: with --modes auto the number of modes is "
                        f"chosen by the fit; name G_k and lam_k with --modes N")
     for n in list(fixed) + list(init):
+        if n in SCENE_PARAMETERS:
+            raise CLIError(f"{n} is a condition of a thinning data set: give it there "
+                           f"(--data FILE:thinning:{n}=...), as its value or the fit's start")
         if n not in fields and n not in mode_names:
             raise CLIError(f"model {args.model} has no parameter {n!r} ({', '.join(fields)}"
                            + (f"; with --modes {modes}: G_1 .. G_{modes}, lam_1 .. "
@@ -482,6 +541,9 @@ def cmd_fit(args) -> int:
                         f"--data {path}:{protocol}" if len(specs) > 1 or args.datasets
                         else f"--protocol {protocol}", columns)
             for path, protocol, options, columns in specs]
+    if modes is not None and any(e.protocol == "thinning" for e in exps):
+        raise CLIError("--modes fits a spectrum to rheometry data; the thread levels of a "
+                       "thinning data set take a single-mode material")
     if args.model in FLOW_CURVES:
         other = sorted({e.protocol for e in exps} - {"steady-shear"})
         if other:
@@ -503,7 +565,7 @@ def cmd_fit(args) -> int:
     values = {f: DEFAULTS.get(f, 1.0) for f in fields}
     if args.model in FLOW_CURVES:
         _flow_curve_start(args.model, exps, [n for n in bases if n not in init], values)
-    for n in bases:
+    for n in bases - set(SCENE_PARAMETERS):
         if n in init:
             values[n] = init[n]
         elif args.model not in FLOW_CURVES:
@@ -564,6 +626,18 @@ def cmd_fit(args) -> int:
         say("  correlation: " + "; ".join(
             f"{labels[i]}-{labels[j]} {corr[i, j]:+.3f}" for i in range(len(names))
             for j in range(i + 1, len(names)) if np.isfinite(corr[i, j])))
+    units = _scene_units(specs)
+    if units:
+        say(f"  scene units of the thinning data (from rho, gamma, R0): length R0 = "
+            f"{units['length_m']:.4g} m, time sqrt(rho R0^3 / gamma) = {units['time_s']:.4g} s, "
+            f"stress gamma / R0 = {units['stress_Pa']:.4g} Pa, viscosity sqrt(rho gamma R0) = "
+            f"{units['viscosity_Pa_s']:.4g} Pa s: the parameters above are in these units")
+    windows = _window_fits(exps)
+    for k, w in windows.items():
+        say(f"  data set {k + 1} (thinning), the classical window line fit: "
+            + (f"lambda_E = {w['lambda_E']:.6g} +- {w['stderr']:.3g} over t in "
+               f"[{w['window'][0]:.4g}, {w['window'][1]:.4g}] ({w['points']} points)"
+               if "lambda_E" in w else w["error"]))
     # the fit's residuals (prediction - data) / scale, split by experiment and observable
     scaled, k = [], 0
     r = np.asarray(res.residuals)
@@ -596,6 +670,10 @@ def cmd_fit(args) -> int:
         "weighting": args.weighting if spectrum is None or "weighting" in given else "relative",
         "residuals": residuals,
     }
+    if units:
+        summary["scene_units"] = units
+    if windows:
+        summary["window_fits"] = {str(k + 1): w for k, w in windows.items()}
     if spectrum is not None:
         summary["modes"] = spectrum.n_modes
         summary["mode_scores"] = {str(N): s for N, s in spectrum.scores.items()}
@@ -613,9 +691,53 @@ def cmd_fit(args) -> int:
                          if args.json and not to_stdout else None)
     if plot:
         with cacheable(cache) if cache else contextlib.nullcontext():
-            _plot_fit(res.models, exps, scaled, plot)
+            _plot_fit(res.models, _fitted_scenes(res, exps), scaled, plot, windows)
         say(f"  wrote {plot}")
     return 0 if bool(res.converged) and all(res.determined.values()) else 3
+
+
+def _scene_units(specs) -> dict | None:
+    """The scene's units of thinning data given in SI (rho, gamma, R0), or None."""
+    for _, protocol, options, _ in specs:
+        if protocol == "thinning" and "rho" in options:
+            rho, gamma, R0 = options["rho"], options["gamma"], options["R0"]
+            return {"length_m": R0, "time_s": math.sqrt(rho * R0**3 / gamma),
+                    "stress_Pa": gamma / R0, "viscosity_Pa_s": math.sqrt(rho * gamma * R0)}
+    return None
+
+
+def _window_fits(exps) -> dict:
+    """The classical analysis of each thinning data set: ``lambda_E`` of the window line fit
+    (:func:`jaxvisco.window_fit`), or why there is none."""
+    from ..fitting._thinning import window_fit
+
+    out = {}
+    for k, e in enumerate(exps):
+        if e.protocol != "thinning":
+            continue
+        try:
+            w = window_fit(np.asarray(e.x), np.asarray(e.data["h_min"]))
+            out[k] = {"lambda_E": w.lambda_E, "stderr": w.stderr, "slope": w.slope,
+                      "window": list(w.window), "points": w.points, "rule": w.rule}
+        except ValueError as err:
+            out[k] = {"error": f"no window line fit: {err}"}
+    return out
+
+
+def _fitted_scenes(res, exps):
+    """The experiments with the fitted scene parameters (t0, eps) of thinning data sets."""
+    import jaxvisco
+
+    from ..fitting._fit import experiment_scenes
+
+    theta = [res.values[n] for n in res.names]
+    out = []
+    for e, scene in zip(exps, experiment_scenes(res.names, theta, exps)):
+        if scene:
+            e = jaxvisco.Experiment(e.protocol, e.x, dict(e.data), sigma=e.sigma,
+                                    **{**e.options, **{k: float(v) for k, v in scene.items()}})
+        out.append(e)
+    return out
 
 
 def _numbered(name: str) -> bool:
@@ -698,7 +820,8 @@ LOG_PROTOCOLS = ("steady-shear", "steady-extension", "saos")
 LABELS = {"sigma_xy": "shear stress sigma_xy [Pa]", "n1": "N1 [Pa]", "n2": "N2 [Pa]",
           "eta": "viscosity eta [Pa s]", "g_storage": "G' [Pa]", "g_loss": "G'' [Pa]",
           "eta_e": "extensional viscosity eta_e [Pa s]", "modulus": "relaxation modulus G(t) "
-          "[Pa]", "radius": "radius R(t) [m]", "strain": "shear strain", "compliance":
+          "[Pa]", "radius": "radius R(t) [m]", "h_min": "minimum radius h_min / R0",
+          "strain": "shear strain", "compliance":
           "creep compliance J(t) [1/Pa]", "t": "time t [s]", "rate": "rate [1/s]",
           "omega": "angular frequency omega [rad/s]"}
 
@@ -711,11 +834,13 @@ def _predict_all(models, exps):
     return eqx.filter_jit(lambda ms, es: [predict(m, e) for m, e in zip(ms, es)])(models, exps)
 
 
-def _plot_fit(models, exps, residuals, path):
+def _plot_fit(models, exps, residuals, path, windows=None):
     """One panel per experiment (``models[i]``: the fitted material of experiment ``i``):
     data as points and the fit as a line of the same colour, log axes where the data are
-    log-spaced, and underneath the fit's ``residuals`` (one ``{observable: (prediction -
-    data) / scale}`` per experiment; the scale is NAME_err where given, else the data's RMS)"""
+    log-spaced (and for the radius of a thinning thread), the classical window line fit of a
+    thinning data set dashed (``windows``), and underneath the fit's ``residuals`` (one
+    ``{observable: (prediction - data) / scale}`` per experiment; the scale is NAME_err
+    where given, else the data's RMS)"""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -727,8 +852,8 @@ def _plot_fit(models, exps, residuals, path):
     dense, logs = [], []
     for e in exps:
         x = np.asarray(e.x)
-        logx = bool(np.all(x > 0)) and (e.protocol in LOG_PROTOCOLS
-                                        or (x.size > 2 and x.max() / x.min() > 100))
+        logx = bool(np.all(x > 0)) and e.protocol != "thinning" and (
+            e.protocol in LOG_PROTOCOLS or (x.size > 2 and x.max() / x.min() > 100))
         fine = np.geomspace(x.min(), x.max(), 200) if logx else np.linspace(x.min(), x.max(),
                                                                              200)
         dense.append(Experiment(e.protocol, fine, {k: np.ones_like(fine) for k in e.data},
@@ -747,16 +872,27 @@ def _plot_fit(models, exps, residuals, path):
             rax.plot(x, res[name], "o", ms=3, color=line.get_color())
         if logx:
             ax.set_xscale("log")
-        if e.protocol in LOG_PROTOCOLS and all(np.all(np.asarray(y) > 0)
-                                               for y in e.data.values()):
+        if e.protocol in LOG_PROTOCOLS + ("thinning",) and all(np.all(np.asarray(y) > 0)
+                                                               for y in e.data.values()):
             ax.set_yscale("log")
+        w = (windows or {}).get(exps.index(e), {})
+        if "lambda_E" in w:
+            y = np.log(np.asarray(e.data["h_min"]))
+            tw = np.linspace(*w["window"], 50)
+            sel = (x >= w["window"][0]) & (x <= w["window"][1])
+            c = np.mean(y[sel] - w["slope"] * x[sel])
+            ax.plot(tw, np.exp(c + w["slope"] * tw), "k--", lw=1,
+                    label=f"window line fit, lambda_E = {w['lambda_E']:.4g}")
         rax.axhline(0.0, color="0.5", lw=0.8)
-        rax.set_xlabel(LABELS[PROTOCOLS[e.protocol][0]])
+        rax.set_xlabel("time t / sqrt(rho R0^3 / gamma)" if e.protocol == "thinning"
+                       else LABELS[PROTOCOLS[e.protocol][0]])
         given = set(e.sigma or ()) & set(e.data)
         rax.set_ylabel("residual / " + ("error" if given == set(e.data) else
                                          "(error or rms)" if given else "rms"))
         ax.set_ylabel(", ".join(LABELS[n] for n in e.data))
-        ax.set_title(f"{e.protocol}" + "".join(f", {k} = {v:g}" for k, v in e.options.items()))
+        ax.set_title(f"{e.protocol}" + "".join(
+            f", {k} = {v:g}" if isinstance(v, float) else f", {k} = {v}"
+            for k, v in e.options.items() if k != "t_end"))
         ax.legend(fontsize=7)
     fig.suptitle(f"{type(models[0]).__name__} fit")
     fig.tight_layout()

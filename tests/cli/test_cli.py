@@ -504,3 +504,61 @@ def test_flow_curve_over_decades_is_fitted_by_relative_errors(tmp_path, capsys):
     rms = _fit_json(tmp_path, argv + ["--weighting", "rms"], "rms.json", capsys)
     flagged = [n for n, p in rms["parameters"].items() if p["error_exceeds_value"]]
     assert flagged == ["a"]
+
+
+def _thinning_csv(path, *, si=None):
+    """h_min(t) of the De = 60 thread at the 0D level with 1% noise, in the scene's units or
+    (``si = (rho, gamma, R0)``) in s and mm."""
+    t = np.linspace(1.0, 200.0, 40)
+    exp = jv.Experiment("thinning", t, np.ones_like(t), fidelity="0d")
+    h = np.array(jv.predict(jv.OldroydB(G=0.0395, lam=60.0, eta_s=0.79), exp)["h_min"])
+    h *= 1 + 0.01 * np.random.default_rng(0).standard_normal(t.size)
+    if si is None:
+        _write_csv(path, ["t", "h_min"], np.column_stack([t, h]))
+    else:
+        rho, gamma, R0 = si
+        T = (rho * R0**3 / gamma) ** 0.5
+        _write_csv(path, ["t [s]", "h_min [mm]"], np.column_stack([t * T, h * R0 * 1e3]))
+
+
+def test_fit_thinning_csv(tmp_path, capsys):
+    """``jaxvisco fit --data FILE:thinning:...`` (issue 34): the same fit from data in the
+    scene's units and from data in SI (rho = 1000 kg/m^3, gamma = 0.06 N/m, R0 = 1 mm), the
+    window line fit beside it in the JSON, and the figure."""
+    _thinning_csv(tmp_path / "thin.csv")
+    _thinning_csv(tmp_path / "si.csv", si=(1000.0, 0.06, 1e-3))
+    out = {}
+    for name, cond in (("thin", "fidelity=0d"), ("si", "fidelity=0d,rho=1000,gamma=0.06,"
+                                                       "R0=0.001")):
+        code = main(["fit", "--data", f"{tmp_path / name}.csv:thinning:{cond}", "--model",
+                     "oldroyd-b", "--fit", "G,lam,eta_s", "--init", "G=0.03,lam=50,eta_s=0.6",
+                     "--json", str(tmp_path / f"{name}.json")])
+        printed = capsys.readouterr().out
+        assert code == 0, printed
+        out[name] = json.loads((tmp_path / f"{name}.json").read_text())
+    a, b = out["thin"], out["si"]
+    for n, truth in dict(G=0.0395, lam=60.0, eta_s=0.79).items():
+        p = a["parameters"][n]
+        assert abs(p["value"] - truth) < 3 * p["stderr"], (n, p)
+        # the units' round trip costs round-off only (the optimiser's tolerance 1e-10)
+        assert b["parameters"][n]["value"] == pytest.approx(p["value"], rel=1e-7)
+    w = a["window_fits"]["1"]
+    assert w["window"][1] == 200.0 and abs(w["lambda_E"] / 60.0 - 1) < 0.05
+    assert b["scene_units"]["time_s"] == pytest.approx((1000 * 1e-9 / 0.06) ** 0.5)
+    assert (tmp_path / "thin.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("cond, args, match", [
+    ("fidelity=0d,rho=1000", [], "need all of rho, gamma and R0"),
+    ("fidelity=4d", [], "fidelity must be one of"),
+    ("fidelity=0d,rate=1", [], "rate does not apply to protocol thinning"),
+    ("fidelity=0d", ["--init", "t0=1"], "t0 is a condition of a thinning data set"),
+    ("fidelity=0d", ["--modes", "2"], "thread levels of a thinning data set"),
+])
+def test_fit_thinning_bad_input_is_reported(tmp_path, capsys, cond, args, match):
+    _write_csv(tmp_path / "thin.csv", ["t", "h_min"],
+               np.column_stack([np.arange(1.0, 6.0), np.linspace(0.9, 0.5, 5)]))
+    code = main(["fit", "--data", f"{tmp_path / 'thin.csv'}:thinning:{cond}", "--model",
+                 "oldroyd-b", "--fit", "G", *args])
+    assert code == 2
+    assert match in capsys.readouterr().err
