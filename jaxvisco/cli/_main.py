@@ -492,7 +492,12 @@ def _filament(args) -> int:
 def cmd_collapse(args) -> int:
     # until the run's own handlers take over (they stop after a step and save), SIGINT and
     # SIGTERM end the launch cleanly: the lock is released and nothing half-written stays
-    old = {sig: signal.signal(sig, _interrupt_now) for sig in (signal.SIGINT, signal.SIGTERM)}
+    # (only a main thread may set them: a sweep's dask worker runs collapse in a thread)
+    import threading
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = ({sig: signal.signal(sig, _interrupt_now) for sig in (signal.SIGINT, signal.SIGTERM)}
+           if main_thread else {})
     from .._compile_cache import enable_for_cli
 
     enable_for_cli(args)  # before anything compiles: JAX sets the cache up once
@@ -693,7 +698,7 @@ def build_parser() -> argparse.ArgumentParser:
         c.register("action", "store", _Store)
         return c
 
-    for add in (_add_rheometry, _add_fit, _add_equilibrium, _add_collapse):
+    for add in (_add_rheometry, _add_fit, _add_equilibrium, _add_collapse, _add_sweep):
         add(command)
     return p
 
@@ -885,6 +890,30 @@ def _add_collapse(command) -> None:
     c.add_argument("--cache-dir", help="folder of the compilation cache (default: "
                                        "~/.cache/jaxvisco)")
     c.set_defaults(func=cmd_collapse)
+
+
+def cmd_sweep(args) -> int:
+    from ._sweep import cmd_sweep as run
+
+    return run(args)
+
+
+def _add_sweep(command):
+    s = command("sweep", help="run a thread scene over a grid of parameters (a TOML spec: "
+                              "[scene] collapse options, [sweep] swept values, [record] times) "
+                              "into one results table and a regime map")
+    s.add_argument("spec", help="the sweep's TOML specification")
+    s.add_argument("--out", default="results/sweep", help="output folder (a sweep run again "
+                                                          "with it skips the points done)")
+    s.add_argument("--workers", type=count(1), default=os.cpu_count() or 1,
+                   help="local worker processes (default: the number of cores)")
+    s.add_argument("--scheduler", help="address of a dask.distributed scheduler to run the "
+                                       "points on instead (pip install -e '.[sweep]')")
+    s.add_argument("--no-compile-cache", action="store_true",
+                   help="do not use JAX's persistent compilation cache")
+    s.add_argument("--cache-dir", help="folder of the compilation cache (default: "
+                                       "~/.cache/jaxvisco)")
+    s.set_defaults(func=cmd_sweep)
 
 
 def main(argv=None) -> int:
