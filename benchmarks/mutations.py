@@ -26,6 +26,7 @@ MATERIALS = ["tests/materials", "tests/rheometry"]
 MESH = ["tests/thread/test_moving_mesh.py", "tests/solver/test_local.py"]
 FORMS = ["tests/thread/test_conformation_forms.py"]
 SLENDER = ["tests/thread/test_slender.py"]
+THINNING_FIT = ["tests/fitting/test_thinning.py"]
 
 # name: (file, the line as it is, the mutated line, the tests that should catch it)
 MUTATIONS = {
@@ -133,6 +134,20 @@ MUTATIONS = {
     "slender: mass h v_z / 2 -> h v_z": (
         "jaxvisco/thread/_slender.py", 'mass = d["h_t"] + w * hz + 0.5 * h * vz',
         'mass = d["h_t"] + w * hz + h * vz', SLENDER),
+    # the thinning experiment of the fits
+    "thinning: the time origin's sign": (
+        "jaxvisco/fitting/_thinning.py", "q = jnp.asarray(t) - t0", "q = jnp.asarray(t) + t0",
+        THINNING_FIT),
+    "thinning: h_min the largest radius": (
+        "jaxvisco/fitting/_thinning.py", "h_min = jnp.min(h, axis=1)",
+        "h_min = jnp.max(h, axis=1)", THINNING_FIT),
+    "thinning: the filament from 1 + eps": (
+        "jaxvisco/fitting/_thinning.py",
+        "radius, _, _, _, success = rh._caber(model, s, 1.0, 1.0 - eps,",
+        "radius, _, _, _, success = rh._caber(model, s, 1.0, 1.0 + eps,", THINNING_FIT),
+    "window fit: lambda_E = -1 / (2 slope)": (
+        "jaxvisco/fitting/_thinning.py", "lam = -1.0 / (3.0 * slope)",
+        "lam = -1.0 / (2.0 * slope)", THINNING_FIT),
     # the material core
     "material: slip gradient's second term": (
         "jaxvisco/materials/_kinematics.py",

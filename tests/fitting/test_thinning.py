@@ -71,6 +71,21 @@ def test_thinning_derivatives_0d_match_central_differences():
         assert np.max(np.abs(J[:, k] - fd)) <= 1e-4 * np.max(np.abs(fd)), (k, J[:, k], fd)
 
 
+@pytest.mark.parametrize("level", ["0d", "1d"])
+def test_the_scene_starts_at_t0_from_the_neck(level):
+    """The definitions, independent of the runs' accuracy: at the data time t0 the prediction
+    is the neck of the initial bridge, 1 - eps (eq. h0), and shifting t0 shifts the curve,
+    h(t; t0) = h(t - t0; 0) (the same run sampled at the same scene times: equal to
+    round-off)."""
+    t = np.array([2.0, 9.3, 17.1, 30.4])
+    kw = dict(fidelity=level, eps=0.08, t_end=40.0, **LEVELS[level])
+    m = jv.OldroydB(**TRUE)
+    shifted = jv.predict(m, jv.Experiment("thinning", t, np.ones(4), t0=2.0, **kw))["h_min"]
+    plain = jv.predict(m, jv.Experiment("thinning", t - 2.0, np.ones(4), **kw))["h_min"]
+    assert float(shifted[0]) == pytest.approx(0.92, abs=1e-12)
+    np.testing.assert_allclose(np.asarray(shifted), np.asarray(plain), rtol=1e-12)
+
+
 def _data(level, noise, seed=0, t=None, **options):
     t = np.linspace(2.5, 150.0, 30) if t is None else t
     exp = jv.Experiment("thinning", t, np.ones_like(t), fidelity=level, **options)
