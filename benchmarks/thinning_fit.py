@@ -10,8 +10,9 @@
   the slender-jet level, 201 points, dt = 1; 2d: method I, 9 x 101, dt = 1, data to t = 200,
   where its fixed mesh still holds), started 20% off (G, eta_s low, lam high), by
   Levenberg-Marquardt; per level: values, standard errors, the error against the truth in
-  standard errors and in per cent, LM steps, wall time (with compilation, and of a second fit
-  from the same start: compiled); beside it the classical window line fit's lambda_E;
+  standard errors and in per cent, LM steps, wall time (with compilation, and, but for 2D,
+  of a second fit from the same start: compiled); beside it the classical window line fit's
+  lambda_E;
 - elastic: a lam = inf (elastic) bridge, the Fig. 3 scene (G = 0.0119, Oh = 0.79): h_min of
   method I (9 x 201) to t = 80 with 1% noise, G and eta_s (the Ohnesorge number) fitted
   through the 1D level.
@@ -68,19 +69,22 @@ def fit_level(level, t, h, model_start, names, truth):
     t0 = time.perf_counter()
     res = jv.fit(model_start, exp, names)
     first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    jv.fit(model_start, exp, names)
-    second = time.perf_counter() - t0
+    second = None
+    if level != "2d":  # a 2D fit takes many minutes: timed once, with its compilation
+        t0 = time.perf_counter()
+        jv.fit(model_start, exp, names)
+        second = time.perf_counter() - t0
     row = {"level": level, "points": int(keep.sum()), "t_max": float(t[keep][-1]),
            "converged": bool(res.converged), "message": res.message, "steps": int(res.steps),
-           "wall_first_s": first, "wall_compiled_s": second, "wall_per_step_s": second /
-           max(int(res.steps), 1), "chi2_red": float(res.chi2_red), "values": res.values,
-           "stderr": res.stderr,
+           "wall_first_s": first, "wall_compiled_s": second, "wall_per_step_s":
+           (second or first) / max(int(res.steps), 1), "chi2_red": float(res.chi2_red),
+           "values": res.values, "stderr": res.stderr,
            "error_percent": {n: 100 * (res.values[n] / truth[n] - 1) for n in names},
            "error_in_stderr": {n: (res.values[n] - truth[n]) / res.stderr[n] for n in names}}
     print(f"{level}: " + ", ".join(f"{n} {res.values[n]:.5g} +- {res.stderr[n]:.2g} "
                                    f"({row['error_percent'][n]:+.2f}%)" for n in names)
-          + f"; {row['steps']} steps, {first:.1f} s ({second:.1f} s compiled), "
+          + f"; {row['steps']} steps, {first:.1f} s ({second or float('nan'):.1f} s "
+            f"compiled), "
             f"{res.message}")
     return row
 

@@ -340,7 +340,7 @@ def _ladder(p):
 
 def _thinning_fit(p):
     out = ["## Material parameters from a thinning thread\n\n`Experiment(\"thinning\", ...)` "
-           "fitted through each level of the ladder (issue 34). The data: h_min of the De = 60 "
+           "fitted through each level of the ladder. The data: h_min of the De = 60 "
            "thread by method I"]
     if "data" in p:
         d = p["data"]
