@@ -43,9 +43,8 @@ SCENE_PARAMETERS = {"t0": (None, None), "eps": (0.0, 1.0)}
 # few per cent is not refused)
 RISE = 0.2
 MIN_POINTS = 4
-# chord Newton in the runs: the derivatives are exact all the same (the implicit-function step
-# factors afresh at each solution), and a 1D Jacobian of the fit costs 2.4x less (measured on
-# the De = 60 scene, 201 points, dt = 2: 5.7 s -> 2.3 s per forward-mode Jacobian)
+# chord Newton in the runs (fewer factorizations per step): the derivatives are exact all the
+# same, since the implicit-function step factors afresh at each solution
 NEWTON = {"chord": True}
 
 

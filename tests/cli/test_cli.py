@@ -521,6 +521,7 @@ def _thinning_csv(path, *, si=None):
         _write_csv(path, ["t [s]", "h_min [mm]"], np.column_stack([t * T, h * R0 * 1e3]))
 
 
+@pytest.mark.slow
 def test_fit_thinning_csv(tmp_path, capsys):
     """``jaxvisco fit --data FILE:thinning:...`` (issue 34): the same fit from data in the
     scene's units and from data in SI (rho = 1000 kg/m^3, gamma = 0.06 N/m, R0 = 1 mm), the
