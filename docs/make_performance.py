@@ -380,6 +380,28 @@ def _thinning_fit(p):
     return out
 
 
+def _sweep(p):
+    out = [f"## A regime map by `jaxvisco sweep`\n\nThe Fig. 3 bridge (method I, {p['grid']}, "
+           "lam = inf, to a plateau or t = 400) over G and Oh on two local workers; the "
+           "plateau beside the elastic equilibrium's h_min at the same G (11 x 301, continued "
+           f"from G = 100; its status: {p['map']['equilibrium_status']}).\n"]
+    rows = [(P(x["G"], 3), x["Oh"], x["status"], P(x["t_final"], 4), P(x["h_min_final"], 4),
+             P(x["equilibrium"], 4), P(x["plateau_minus_equilibrium"], 2), x["wall_s"])
+            for x in p["map"]["rows"]]
+    out.append(_table(["G", "Oh", "status", "t final", "h_min final", "equilibrium",
+                       "plateau - equilibrium", "wall s"], rows))
+    out.append(f"\n{len(rows)} points in {_fmt(p['map']['wall_s'])} s.\n")
+    if "compile" in p:
+        c = p["compile"]
+        out.append(f"\nThe {c['points']} points at Oh = 0.79: one sweep on one worker "
+                   f"{_fmt(c['sweep_one_worker_s'])} s against {c['points']} separate "
+                   f"`jaxvisco collapse` calls sharing one compilation cache "
+                   f"{_fmt(c['separate_calls_s'])} s (ratio "
+                   f"{_fmt(c['ratio_sweep_over_separate'])}).\n")
+    out.append(_source("sweep", None, p))
+    return out
+
+
 def _solver(s):
     rows = [(r["grid"], r["block"], r["factor_s"], r.get("factor_two_ended_s"),
              r.get("lapack_band_factor_s"), r["solve_s"], r["backward_error"])
@@ -447,6 +469,9 @@ def render() -> str:
     tf = _load("thinning_fit")
     if tf:
         parts += _thinning_fit(tf)
+    sw = _load("sweep")
+    if sw:
+        parts += _sweep(sw)
     parts += _solver(_load("solver_core")) + _fitting(_load("fitting"), _load("rheometry"))
     mut = _load("mutations")
     if mut:
