@@ -110,6 +110,7 @@ def test_a_sweep_tables_its_runs_and_resumes(tmp_path, capsys):
     assert sorted(int(r["point"]) for r in _rows(out)) == [0, 1, 2, 3]
 
 
+@pytest.mark.slow
 def test_a_killed_worker_loses_no_point(tmp_path, capsys):
     """SIGKILL to a worker while the first points run: the pool starts again, every point is
     in the table once, and each completed."""

@@ -34,7 +34,8 @@ def _prediction(level, t=TIMES, **options):
     return jax.jit(h_min)
 
 
-@pytest.mark.parametrize("level", ["1d", pytest.param("2d", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("level", ["1d", "2d"])
 def test_thinning_derivatives_match_central_differences(level):
     """d h_min(t_i) / d(G, lam, eta_s, eps, t0) in forward mode (the fit's Jacobian) against
     central differences with relative steps 1e-5: the runs' Newton solves end in an
@@ -115,6 +116,7 @@ def test_fit_through_the_1d_level_recovers_the_material():
         assert abs(res.values[n] - v) < 3 * res.stderr[n], (n, res.values[n], res.stderr[n])
 
 
+@pytest.mark.slow
 def test_fit_finds_the_time_origin_and_the_perturbation():
     """Data whose clock started 7.5 before the scene (t0 = 7.5) on a bridge of eps = 0.08: with
     the material known, t0 and eps come back to 1e-6 from t0 = 5, eps = 0.05 (0D level: the
