@@ -1,7 +1,7 @@
 """A regime map of the Fig. 3 bridge by ``jaxvisco sweep``, and what running points on
 long-lived workers saves against one command-line call per point.
 
-    python benchmarks/sweep.py [--nxi 101] [--out FILE]
+    python benchmarks/sweep.py [--nxi 101] [--parts map,compile,beads,batch] [--out FILE]
 
 - map: method I (2D, 9 x NXI, lam = inf, eps = 0.05, to a plateau or t = 400) over 6 moduli
   G from 0.005 to 0.1 (log-spaced) and Oh = 0.3, 0.79, 3, on two local workers; each point's
@@ -10,7 +10,15 @@ long-lived workers saves against one command-line call per point.
   plateau should reach);
 - compile: the six points at Oh = 0.79 by ``jaxvisco sweep --workers 1`` against six
   ``jaxvisco collapse`` calls one after another sharing one persistent compilation cache, as a
-  user's calls do (each way from an empty cache; wall time, same core count).
+  user's calls do (each way from an empty cache; wall time, same core count);
+- beads: the elasto-capillary scene's material (Oldroyd-B, G = 0.0395) at the slender-jet
+  level (101 points, fixed steps dt = 0.25 to t = 100) over 16 Deborah numbers lam = 1-100 x
+  16 Ohnesorge numbers 0.03-3 (log-spaced), 256 points on two workers: each point's status
+  and beads (``bead_ratio_max``, ``beads_max``), and per De the largest Oh with a bead
+  (Bhat et al. 2010, Nature Phys. 6, 625: a satellite bead needs inertia, none at large Oh);
+- batch: 16 of those points (4 x 4) on one worker as one ``jax.vmap`` batch of 16 against
+  batches of 1 (the points one after another in one compiled program), each from an empty
+  cache, and the largest difference of their h_min at t = 10, 20, 50.
 
 Printed and saved as JSON (benchmarks/results/sweep.json); compare runs as ratios on one
 machine.
@@ -32,6 +40,19 @@ import jaxvisco as jv
 
 G = [float(g) for g in np.geomspace(0.005, 0.1, 6)]
 OH = [0.3, 0.79, 3.0]
+PARTS = ("map", "compile", "beads", "batch")
+BEADS = {"lam": {"log": [1.0, 100.0], "n": 16}, "Oh": {"log": [0.03, 3.0], "n": 16}}
+BEAD_TIMES = [10, 20, 50]
+
+
+def bead_spec(lam, oh, batch):
+    def value(v):
+        return f"{{ log = {v['log']}, n = {v['n']} }}" if isinstance(v, dict) else str(v)
+
+    return ('[scene]\nfidelity = "1d"\nmodel = "oldroyd-b"\nG = 0.0395\nnxi = 101\n'
+            'rtol = "off"\ndt = 0.25\nt-end = 100\n'
+            f"[sweep]\nlam = {value(lam)}\nOh = {value(oh)}\n"
+            f"[record]\ntimes = {BEAD_TIMES}\n[engine]\nbatch = {batch}\n")
 
 
 def spec(nxi, oh):
@@ -64,52 +85,119 @@ def equilibrium_branch():
     return out, str(res.status), wall
 
 
+def _f(v):
+    return float(v) if v not in (None, "") else None
+
+
+def beads_part(d, out):
+    (d / "beads").mkdir()
+    wall, rows = sweep(d / "beads", bead_spec(BEADS["lam"], BEADS["Oh"], 1), 2)
+    table = [{"lam": float(r["lam"]), "Oh": float(r["Oh"]), "status": r["status"],
+              "t_final": _f(r["t_final"]), "h_min_final": _f(r["h_min_final"]),
+              "beads_max": int(r["beads_max"]) if r["beads_max"] else None,
+              "bead_ratio_max": _f(r["bead_ratio_max"])} for r in rows]
+    table.sort(key=lambda x: (x["lam"], x["Oh"]))
+    statuses = {}
+    for r in table:
+        statuses[r["status"]] = statuses.get(r["status"], 0) + 1
+    by_lam = {}
+    for r in table:
+        if r["beads_max"]:
+            by_lam[r["lam"]] = max(by_lam.get(r["lam"], 0.0), r["Oh"])
+    out["beads"] = {"points": len(table), "wall_s": wall, "workers": 2, "grid": "1D x 101",
+                    "dt": 0.25, "t_end": 100, "G": 0.0395, "statuses": statuses,
+                    "with_beads": sum(bool(r["beads_max"]) for r in table),
+                    "largest_Oh_with_bead": {f"{k:.4g}": v for k, v in sorted(by_lam.items())},
+                    "rows": table}
+    print(f"beads: {len(table)} points in {wall:.1f} s on 2 workers; {statuses}; with beads "
+          f"{out['beads']['with_beads']}")
+
+
+def batch_part(d, out):
+    small = {"lam": {"log": [1.0, 100.0], "n": 4}, "Oh": {"log": [0.03, 3.0], "n": 4}}
+    res = {}
+    for size in (16, 1):
+        (d / f"batch{size}").mkdir()
+        res[size] = sweep(d / f"batch{size}", bead_spec(small["lam"], small["Oh"], size), 1)
+    cols = [f"h_min_at_{t}" for t in BEAD_TIMES]
+    diff = 0.0
+    a = {r["point"]: r for r in res[16][1]}
+    for r in res[1][1]:
+        for c in cols:
+            x, y = _f(r[c]), _f(a[r["point"]][c])
+            if x is not None and y is not None:
+                diff = max(diff, abs(x - y))
+            elif (x is None) != (y is None):
+                diff = float("inf")
+    out["batch"] = {"points": 16, "batch_16_s": res[16][0], "batch_1_s": res[1][0],
+                    "ratio_batch16_over_batch1": res[16][0] / res[1][0],
+                    "max_h_min_difference": diff}
+    print(f"16 points: one vmap batch {res[16][0]:.1f} s, batches of 1 {res[1][0]:.1f} s; "
+          f"largest h_min difference {diff:.3g}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--nxi", type=int, default=101)
+    ap.add_argument("--parts", default=",".join(PARTS))
     ap.add_argument("--out", default="benchmarks/results/sweep.json")
     a = ap.parse_args()
-    out = {"machine": platform.platform(), "processor": platform.processor(),
-           "grid": f"9x{a.nxi}", "G": G, "Oh": OH}
+    parts = a.parts.split(",")
+    out = {"machine": platform.platform(), "processor": platform.processor()}
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
-        (d / "map").mkdir()
-        wall, rows = sweep(d / "map", spec(a.nxi, OH), 2)
-        eq, eq_status, eq_wall = equilibrium_branch()
-        table = []
-        for r in rows:
-            g = float(r["G"])
-            plateau = float(r["plateau"]) if r["plateau"] else None
-            ref = eq.get(f"{g:.6g}")
-            table.append({"G": g, "Oh": float(r["Oh"]), "status": r["status"],
-                          "t_final": float(r["t_final"]) if r["t_final"] else None,
-                          "h_min_final": float(r["h_min_final"]) if r["h_min_final"] else None,
-                          "plateau": plateau, "equilibrium": ref,
-                          "plateau_minus_equilibrium": (plateau - ref if plateau is not None
-                                                        and ref is not None else None),
-                          "wall_s": float(r["wall_s"])})
-            print(f"G {g:.4g} Oh {r['Oh']}: {r['status']}, h_min {r['h_min_final']}, "
-                  f"equilibrium {ref}")
-        out["map"] = {"wall_s": wall, "workers": 2, "rows": sorted(
-            table, key=lambda x: (x["Oh"], x["G"])), "equilibrium_status": eq_status,
-            "equilibrium_wall_s": eq_wall}
-        print(f"map: {len(rows)} points in {wall:.1f} s on 2 workers")
-        (d / "pool").mkdir()
-        pool, _ = sweep(d / "pool", spec(a.nxi, [0.79]), 1)
-        seq = []
-        for k, g in enumerate(G):
-            t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "jaxvisco.cli", "collapse", "--nxi",
-                            str(a.nxi), "--lam", "inf", "--t-end", "400", "--G", str(g),
-                            "--Oh", "0.79", "--out", str(d / f"seq{k}"), "--cache-dir",
-                            str(d / "cache_separate")], check=True, capture_output=True)
-            seq.append(time.perf_counter() - t0)
-        out["compile"] = {"points": len(G), "sweep_one_worker_s": pool,
-                          "separate_calls_s": float(sum(seq)), "separate_each_s": seq,
-                          "ratio_sweep_over_separate": pool / sum(seq)}
-        print(f"6 points: sweep on one worker {pool:.1f} s, six separate calls "
-              f"{sum(seq):.1f} s")
+        if "map" in parts:
+            map_part(d, a, out)
+        if "compile" in parts:
+            compile_part(d, a, out)
+        if "beads" in parts:
+            beads_part(d, out)
+        if "batch" in parts:
+            batch_part(d, out)
     merge_json(out, a.out)
+
+
+def map_part(d, a, out):
+    out.update({"grid": f"9x{a.nxi}", "G": G, "Oh": OH})
+    (d / "map").mkdir()
+    wall, rows = sweep(d / "map", spec(a.nxi, OH), 2)
+    eq, eq_status, eq_wall = equilibrium_branch()
+    table = []
+    for r in rows:
+        g = float(r["G"])
+        plateau = float(r["plateau"]) if r["plateau"] else None
+        ref = eq.get(f"{g:.6g}")
+        table.append({"G": g, "Oh": float(r["Oh"]), "status": r["status"],
+                      "t_final": float(r["t_final"]) if r["t_final"] else None,
+                      "h_min_final": float(r["h_min_final"]) if r["h_min_final"] else None,
+                      "plateau": plateau, "equilibrium": ref,
+                      "plateau_minus_equilibrium": (plateau - ref if plateau is not None
+                                                    and ref is not None else None),
+                      "wall_s": float(r["wall_s"])})
+        print(f"G {g:.4g} Oh {r['Oh']}: {r['status']}, h_min {r['h_min_final']}, "
+              f"equilibrium {ref}")
+    out["map"] = {"wall_s": wall, "workers": 2, "rows": sorted(
+        table, key=lambda x: (x["Oh"], x["G"])), "equilibrium_status": eq_status,
+        "equilibrium_wall_s": eq_wall}
+    print(f"map: {len(rows)} points in {wall:.1f} s on 2 workers")
+
+
+def compile_part(d, a, out):
+    (d / "pool").mkdir()
+    pool, _ = sweep(d / "pool", spec(a.nxi, [0.79]), 1)
+    seq = []
+    for k, g in enumerate(G):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "jaxvisco.cli", "collapse", "--nxi",
+                        str(a.nxi), "--lam", "inf", "--t-end", "400", "--G", str(g),
+                        "--Oh", "0.79", "--out", str(d / f"seq{k}"), "--cache-dir",
+                        str(d / "cache_separate")], check=True, capture_output=True)
+        seq.append(time.perf_counter() - t0)
+    out["compile"] = {"points": len(G), "sweep_one_worker_s": pool,
+                      "separate_calls_s": float(sum(seq)), "separate_each_s": seq,
+                      "ratio_sweep_over_separate": pool / sum(seq)}
+    print(f"6 points: sweep on one worker {pool:.1f} s, six separate calls "
+          f"{sum(seq):.1f} s")
 
 
 if __name__ == "__main__":

@@ -76,6 +76,7 @@ from .thread._mixed import collapse_mixed_fixed as collapse_mixed_fixed
 from .thread._slender import SlenderScene as SlenderScene
 from .thread._slender import SlenderState as SlenderState
 from .thread._slender import collapse_slender as collapse_slender
+from .thread._slender import collapse_slender_batch as collapse_slender_batch
 from .thread._slender import collapse_slender_fixed as collapse_slender_fixed
 
 __version__ = "0.1.0"

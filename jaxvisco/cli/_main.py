@@ -508,6 +508,21 @@ def cmd_collapse(args) -> int:
             signal.signal(sig, handler)
 
 
+def apply_defaults(args) -> None:
+    """The defaults of the fidelity (1d) or method (mixed) for the flags the user did not
+    give; refuses the 2D flags at the 1D level."""
+    given = getattr(args, "_given", set())
+    if args.fidelity == "1d":
+        for flag, name in (("--method", "method"), ("--neta", "neta")):
+            if name in given:
+                raise CLIError(f"{flag} applies to --fidelity 2d (the slender-jet level "
+                               f"has no cross-section)")
+    defaults = FIDELITY_DEFAULTS.get(args.fidelity) or METHOD_DEFAULTS.get(args.method, {})
+    for k, v in defaults.items():
+        if k not in given:
+            setattr(args, k, v)
+
+
 def _collapse(args) -> int:
     from ..thread import _threadrun
     from ..thread._eulerian import Scene, collapse
@@ -532,16 +547,7 @@ def _collapse(args) -> int:
                            f"later --t-end to continue it")
     else:
         out = Path(args.out)
-        given = getattr(args, "_given", set())
-        if args.fidelity == "1d":
-            for flag, name in (("--method", "method"), ("--neta", "neta")):
-                if name in given:
-                    raise CLIError(f"{flag} applies to --fidelity 2d (the slender-jet level "
-                                   f"has no cross-section)")
-        defaults = FIDELITY_DEFAULTS.get(args.fidelity) or METHOD_DEFAULTS.get(args.method, {})
-        for k, v in defaults.items():
-            if k not in given:
-                setattr(args, k, v)
+        apply_defaults(args)
     slender = args.fidelity == "1d"
     method = "slender" if slender else args.method
     if method == "mixed" and args.polymer_field != "auto":

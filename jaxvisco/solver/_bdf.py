@@ -592,21 +592,51 @@ def integrate(residual, u0, g0, args, *, t0: float, t_end: float, dt0: float,
 
 
 def integrate_fixed(residual, u0, g0, args, *, t0, dt, n_steps: int, periodic: bool = False,
-                    newton: dict | None = None):
+                    newton: dict | None = None, hold_failed: bool = False):
     """``n_steps`` BDF2 steps of size ``dt`` in ``lax.scan``, ``jax.checkpoint`` per step.
 
     Returns ``(ts, us, gs, results)``; differentiable with respect to ``u0``, ``g0`` and
     ``args``. Check ``results`` (Newton result codes): a failed step is not retried here.
+
+    ``hold_failed``: after the first failed step the run stays at its last good state (its
+    time, state and the failure's code repeat to the end) instead of stepping on from the
+    failed iterate. Each held step solves the last good step again from its own solution
+    (one Newton iteration), so that under ``jax.vmap``, where every member's Newton loop runs
+    as long as the slowest member's, a failed member does not spend the batch's iterations.
     """
     newton_kw = dict(newton or {})
+    if not hold_failed:
+        @jax.checkpoint
+        def body(carry, k):
+            u, u_prev, g, t = carry
+            first = k == 0
+            sol, _ = _step(residual, u, u_prev, g, t, dt, dt, first, args, periodic, newton_kw)
+            return (sol.u, u, sol.g, t + dt), (t + dt, sol.u, sol.g, sol.result)
+
+        init = (u0, u0, g0, jnp.asarray(t0, jnp.float64))
+        _, (ts, us, gs, res) = jax.lax.scan(body, init, jnp.arange(n_steps))
+        return ts, us, gs, res
 
     @jax.checkpoint
-    def body(carry, k):
-        u, u_prev, g, t = carry
-        first = k == 0
-        sol, _ = _step(residual, u, u_prev, g, t, dt, dt, first, args, periodic, newton_kw)
-        return (sol.u, u, sol.g, t + dt), (t + dt, sol.u, sol.g, sol.result)
+    def held_body(carry, k):
+        # (u, u_prev, u_prev2): the last good state and the two before it; k_good the
+        # number of good steps; code the first failure's (SUCCESS while alive)
+        u, u_prev, u_prev2, g, g_prev, t, k_good, code = carry
+        alive = code == SUCCESS
+        pick = lambda live, held: jnp.where(alive, live, held)  # noqa: E731
+        held_first = k_good <= 1
+        guess = jnp.where(k == 0, u, u + (u - u_prev))
+        sol, _ = _step(residual, pick(u, u_prev), pick(u_prev, u_prev2), pick(g, g_prev),
+                       pick(t, t - dt), dt, dt, pick(k == 0, held_first), args, periodic,
+                       newton_kw, guess=pick(guess, u))
+        ok = alive & (sol.result == SUCCESS)
+        new = (jnp.where(ok, sol.u, u), jnp.where(ok, u, u_prev), jnp.where(ok, u_prev, u_prev2),
+               jnp.where(ok, sol.g, g), jnp.where(ok, g, g_prev), jnp.where(ok, t + dt, t),
+               k_good + ok, jnp.where(alive, sol.result, code).astype(jnp.int32))
+        return new, (new[5], new[0], new[3], new[7])
 
-    init = (u0, u0, g0, jnp.asarray(t0, jnp.float64))
-    _, (ts, us, gs, res) = jax.lax.scan(body, init, jnp.arange(n_steps))
+    t_start = jnp.asarray(t0, jnp.float64)
+    init = (u0, u0, u0, g0, g0, t_start, jnp.asarray(0, jnp.int32),
+            jnp.asarray(SUCCESS, jnp.int32))
+    _, (ts, us, gs, res) = jax.lax.scan(held_body, init, jnp.arange(n_steps))
     return ts, us, gs, res

@@ -23,4 +23,5 @@ from ._mixed import collapse_mixed_fixed as collapse_mixed_fixed
 from ._slender import SlenderScene as SlenderScene
 from ._slender import SlenderState as SlenderState
 from ._slender import collapse_slender as collapse_slender
+from ._slender import collapse_slender_batch as collapse_slender_batch
 from ._slender import collapse_slender_fixed as collapse_slender_fixed
