@@ -11,9 +11,10 @@ long-lived workers saves against one command-line call per point.
 - compile: the six points at Oh = 0.79 by ``jaxvisco sweep --workers 1`` against six
   ``jaxvisco collapse`` calls one after another sharing one persistent compilation cache, as a
   user's calls do (each way from an empty cache; wall time, same core count);
-- beads: the elasto-capillary scene's material (Oldroyd-B, G = 0.0395) at the slender-jet
-  level (101 points, fixed steps dt = 0.25 to t = 100) over 16 Deborah numbers lam = 1-100 x
-  16 Ohnesorge numbers 0.03-3 (log-spaced), 256 points on two workers: each point's status
+- beads: ``examples/beads.toml``, the elasto-capillary scene's material (Oldroyd-B,
+  G = 0.0395) at the slender-jet level (101 points, fixed steps dt = 0.25 to t = 100) over 16
+  Deborah numbers lam = 1-100 x 16 Ohnesorge numbers 0.03-3 (log-spaced), 256 points on two
+  workers: each point's status
   and beads (``bead_ratio_max``, ``beads_max``), and per De the largest Oh with a bead
   (Bhat et al. 2010, Nature Phys. 6, 625: a satellite bead needs inertia, none at large Oh);
 - batch: 16 of those points (4 x 4) on one worker as one ``jax.vmap`` batch of 16 against
@@ -41,18 +42,15 @@ import jaxvisco as jv
 G = [float(g) for g in np.geomspace(0.005, 0.1, 6)]
 OH = [0.3, 0.79, 3.0]
 PARTS = ("map", "compile", "beads", "batch")
-BEADS = {"lam": {"log": [1.0, 100.0], "n": 16}, "Oh": {"log": [0.03, 3.0], "n": 16}}
+BEAD_SPEC = Path(__file__).parent.parent / "examples" / "beads.toml"
 BEAD_TIMES = [10, 20, 50]
 
 
-def bead_spec(lam, oh, batch):
-    def value(v):
-        return f"{{ log = {v['log']}, n = {v['n']} }}" if isinstance(v, dict) else str(v)
-
-    return ('[scene]\nfidelity = "1d"\nmodel = "oldroyd-b"\nG = 0.0395\nnxi = 101\n'
-            'rtol = "off"\ndt = 0.25\nt-end = 100\n'
-            f"[sweep]\nlam = {value(lam)}\nOh = {value(oh)}\n"
-            f"[record]\ntimes = {BEAD_TIMES}\n[engine]\nbatch = {batch}\n")
+def bead_spec(n, batch):
+    """examples/beads.toml with n x n points in batches of ``batch``."""
+    text = BEAD_SPEC.read_text()
+    assert text.count("n = 16") == 2 and "batch = 1\n" in text
+    return text.replace("n = 16", f"n = {n}").replace("batch = 1\n", f"batch = {batch}\n")
 
 
 def spec(nxi, oh):
@@ -91,7 +89,7 @@ def _f(v):
 
 def beads_part(d, out):
     (d / "beads").mkdir()
-    wall, rows = sweep(d / "beads", bead_spec(BEADS["lam"], BEADS["Oh"], 1), 2)
+    wall, rows = sweep(d / "beads", bead_spec(16, 1), 2)
     table = [{"lam": float(r["lam"]), "Oh": float(r["Oh"]), "status": r["status"],
               "t_final": _f(r["t_final"]), "h_min_final": _f(r["h_min_final"]),
               "beads_max": int(r["beads_max"]) if r["beads_max"] else None,
@@ -114,11 +112,10 @@ def beads_part(d, out):
 
 
 def batch_part(d, out):
-    small = {"lam": {"log": [1.0, 100.0], "n": 4}, "Oh": {"log": [0.03, 3.0], "n": 4}}
     res = {}
     for size in (16, 1):
         (d / f"batch{size}").mkdir()
-        res[size] = sweep(d / f"batch{size}", bead_spec(small["lam"], small["Oh"], size), 1)
+        res[size] = sweep(d / f"batch{size}", bead_spec(4, size), 1)
     cols = [f"h_min_at_{t}" for t in BEAD_TIMES]
     diff = 0.0
     a = {r["point"]: r for r in res[16][1]}

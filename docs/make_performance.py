@@ -398,8 +398,37 @@ def _sweep(p):
                    f"`jaxvisco collapse` calls sharing one compilation cache "
                    f"{_fmt(c['separate_calls_s'])} s (ratio "
                    f"{_fmt(c['ratio_sweep_over_separate'])}).\n")
+    if "beads" in p:
+        out += _bead_map(p["beads"])
+    if "batch" in p:
+        b = p["batch"]
+        out.append(f"\n{b['points']} of these points on one worker: one `jax.vmap` batch of "
+                   f"{b['points']} {_fmt(b['batch_16_s'])} s against batches of 1 (one "
+                   f"compiled program, the points one after another) {_fmt(b['batch_1_s'])} s "
+                   f"(ratio {_fmt(b['ratio_batch16_over_batch1'])}); the largest difference "
+                   f"of their h_min at the recorded times {P(b['max_h_min_difference'], 2)}.\n")
     out.append(_source("sweep", None, p))
     return out
+
+
+def _bead_map(b):
+    """The 1D bead map as a matrix: De down, Oh across, each cell the most beads of the run
+    and its status's initial."""
+    lams = sorted({r["lam"] for r in b["rows"]})
+    ohs = sorted({r["Oh"] for r in b["rows"]})
+    cell = {(r["lam"], r["Oh"]): f"{r['beads_max']}{r['status'][0]}" for r in b["rows"]}
+    rows = [(P(lam, 3), *[cell.get((lam, oh), "") for oh in ohs]) for lam in lams]
+    counts = ", ".join(f"{k} {v}" for k, v in sorted(b["statuses"].items()))
+    return [f"\n### Bead formation at the slender-jet level\n\n`examples/beads.toml`: "
+            f"Oldroyd-B with G = {b['G']} (the elasto-capillary scene's modulus), {b['grid']}, "
+            f"fixed steps dt = {b['dt']} to t = {b['t_end']}, over the Deborah number lam "
+            f"(rows) and the solvent Ohnesorge number (columns): each cell is the most beads "
+            f"on the half period at any stored time (a local maximum of h at least twice its "
+            f"thread's radius) and the status's initial (completed, breakup: h_min reached "
+            f"h-break, failed: a fixed step could not follow the neck). {b['points']} points "
+            f"in {_fmt(b['wall_s'])} s on {b['workers']} workers; {counts}; "
+            f"{b['with_beads']} with a bead.\n",
+            _table(["De \\ Oh"] + [P(oh, 2) for oh in ohs], rows)]
 
 
 def _solver(s):

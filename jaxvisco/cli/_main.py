@@ -709,6 +709,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _cache_flags(command) -> None:
+    command.add_argument("--no-compile-cache", action="store_true",
+                         help="do not use JAX's persistent compilation cache")
+    command.add_argument("--cache-dir", help="folder of the compilation cache (default: "
+                                             "~/.cache/jaxvisco)")
+
+
 def _add_rheometry(command) -> None:
     r = command("rheometry", help="rheometry tour of the named models: table + figure")
     r.add_argument("--out", default="results/rheometry", help="output folder")
@@ -767,10 +774,7 @@ def _add_fit(command) -> None:
     f.add_argument("--json", help="write the fitted parameters and errors as JSON here "
                                   "('-': to stdout, the report to stderr)")
     f.add_argument("--plot", help="figure of data against fit (default: next to --json)")
-    f.add_argument("--no-compile-cache", action="store_true",
-                   help="do not use JAX's persistent compilation cache")
-    f.add_argument("--cache-dir", help="folder of the compilation cache (default: "
-                                       "~/.cache/jaxvisco)")
+    _cache_flags(f)
     f.set_defaults(func=cmd_fit)
 
 
@@ -891,10 +895,7 @@ def _add_collapse(command) -> None:
     c.add_argument("--overwrite", **OVERWRITE)
     c.add_argument("--resume", help="continue the run saved in this folder (with a later "
                                     "--t-end, say)")
-    c.add_argument("--no-compile-cache", action="store_true",
-                   help="do not use JAX's persistent compilation cache")
-    c.add_argument("--cache-dir", help="folder of the compilation cache (default: "
-                                       "~/.cache/jaxvisco)")
+    _cache_flags(c)
     c.set_defaults(func=cmd_collapse)
 
 
@@ -915,10 +916,7 @@ def _add_sweep(command):
                    help="local worker processes (default: the number of cores)")
     s.add_argument("--scheduler", help="address of a dask.distributed scheduler to run the "
                                        "points on instead (pip install -e '.[sweep]')")
-    s.add_argument("--no-compile-cache", action="store_true",
-                   help="do not use JAX's persistent compilation cache")
-    s.add_argument("--cache-dir", help="folder of the compilation cache (default: "
-                                       "~/.cache/jaxvisco)")
+    _cache_flags(s)
     s.set_defaults(func=cmd_sweep)
 
 

@@ -27,11 +27,12 @@ A slender-jet scene in fixed steps on the fixed mesh (``fidelity = "1d"``, ``rto
 is run in batches instead: ``batch`` points of equal structure (model, grid, steps) in one
 program under ``jax.vmap`` (:func:`jaxvisco.collapse_slender_batch`), a member whose Newton
 step fails held at its last good state. Its rows add the beads of the profile
-(:func:`count_beads`): ``beads_final`` at the last good state, ``beads_max`` the most at any
-stored time and ``bead_ratio_max`` the largest radius of a local maximum over its col
+(:func:`count_beads`): ``beads_final`` at the last good state, ``beads_max`` the most that
+last two stored profiles (so not the blow-up before a failed step) and ``bead_ratio_max``
+the largest radius of a resolved local maximum over its col, also over two profiles
 (:func:`bead_ratios`; 1 where there is none); the status is breakup where h_min reached
-``h-break``, failed where a step's Newton solve failed first (a fixed step cannot follow
-a fast neck: a smaller ``dt`` or an adaptive sweep goes on), completed otherwise. The
+``h-break``, failed where a step's Newton solve failed first (the fixed mesh does not
+resolve a fast neck: adaptive steps on a moving mesh may go further), completed otherwise. The
 default ``batch`` is 1 on a CPU, where one program over the batch ran slower than its
 points one after another (``benchmarks/results/sweep.json``), and 32 on an accelerator.
 
@@ -65,6 +66,8 @@ LHS_SEED = 20261220
 #: a bead: a local maximum of h at least this many times the col to the higher neighbouring
 #: drop (the thread it sits on); grid-scale ripples of a thread are a few per cent
 BEAD_RATIO = 2.0
+#: ... whose cols lie at least this many grid points from it (a resolved drop)
+BEAD_POINTS = 3
 #: the most profiles of a batched point kept in its profiles.npz and scanned for beads
 STORED_PROFILES = 101
 
@@ -293,12 +296,14 @@ def run_point(scene: dict, point: dict, folder: str, times: list, cache_dir=None
     return row
 
 
-def bead_ratios(h) -> np.ndarray:
-    """The local maxima of a thread profile ``h`` on the half period, from the mirror plane
-    of the neck (``h[0]``) to that of the bulge (``h[-1]``, the main drop, left out), each as
-    its radius over its col: the higher of the lowest radii between it and a larger radius on
-    either side (mirror images included). A satellite at the neck's plane is a maximum at
-    ``h[0]``; a grid-scale ripple of a thread has a ratio within a few per cent of 1."""
+def bead_ratios(h, *, min_points: int = BEAD_POINTS) -> np.ndarray:
+    """The resolved local maxima of a thread profile ``h`` on the half period, from the
+    mirror plane of the neck (``h[0]``) to that of the bulge (``h[-1]``, the main drop, left
+    out), each as its radius over its col: the higher of the lowest radii between it and a
+    larger radius on either side (mirror images included). A maximum counts only where both
+    cols lie at least ``min_points`` grid points from it, so that the odd-even ripple of an
+    under-resolved thread is no bead. A satellite at the neck's plane is a maximum at
+    ``h[0]``; a smooth thread's ripple has a ratio within a few per cent of 1."""
     h = np.asarray(h, float)
     n = len(h)
     out = []
@@ -307,12 +312,17 @@ def bead_ratios(h) -> np.ndarray:
         if not (h[i] > h[i + 1] and h[i] >= left):
             continue
         higher = np.nonzero(h[i + 1:] > h[i])[0]
-        right_col = h[i + 1:i + 1 + (higher[0] if len(higher) else n)].min()
+        span = h[i + 1:i + 1 + (higher[0] if len(higher) else n)]
+        right_at, right_col = i + 1 + int(np.argmin(span)), span.min()
         higher = np.nonzero(h[:i][::-1] > h[i])[0]
+        lo = i - higher[0] if len(higher) else 0
         # past h[0] the mirror image repeats the right side
-        left_col = (h[i - higher[0] - 1:i].min() if len(higher) else
-                    min(h[:i].min(), right_col) if i > 0 else right_col)
-        out.append(h[i] / max(left_col, right_col))
+        if i == 0 or (not len(higher) and h[:i].min() >= right_col):
+            left_at, left_col = -right_at, right_col
+        else:
+            left_at, left_col = lo + int(np.argmin(h[lo:i])), h[lo:i].min()
+        if min(i - left_at, right_at - i) >= min_points:
+            out.append(h[i] / max(left_col, right_col))
     return np.array(out)
 
 
@@ -340,16 +350,19 @@ def _batch_row(point, folder, t, h, codes, args, times, wall):
     elif len(bad):
         status = "failed"
         reason = (f"Newton's solve of the step to t = {t[last] + args.dt:.6g} failed "
-                  f"({NewtonResult(int(codes[last])).message}) at h_min = {hmin[last]:.3g}: "
-                  f"fixed steps of {args.dt:g} cannot follow it (a smaller dt or an adaptive "
-                  f"sweep goes on)")
+                  f"({NewtonResult(int(codes[last])).message}) at h_min = {hmin[last]:.3g}: the "
+                  f"fixed mesh and step stop here (adaptive steps on a moving mesh, "
+                  f"mesh = \"thinning\", may go further)")
     else:
         status, reason = "completed", f"reached t = {t[last]:.6g}"
     t, h, hmin = t[:last + 1], h[:last + 1], hmin[:last + 1]
     keep = np.unique(np.linspace(0, last, min(STORED_PROFILES, last + 1)).astype(int))
     ratios = [bead_ratios(h[k]) for k in keep]
     beads = np.array([int(np.sum(r >= BEAD_RATIO)) for r in ratios])
-    top = max((float(r.max()) for r in ratios if len(r)), default=1.0)
+    # what lasts two stored profiles: not the blow-up of the step that failed
+    lasting = np.minimum(beads[1:], beads[:-1]) if len(beads) > 1 else beads
+    top = max((min(float(a.max()), float(b.max())) for a, b in zip(ratios[1:], ratios[:-1])
+               if len(a) and len(b)), default=1.0)
     np.savez_compressed(out / "profiles.npz", t=t[keep], z=np.linspace(0, 2 * np.pi, h.shape[1]),
                         h=h[keep], beads=beads)
     with open(out / "history.csv", "w", newline="") as f:
@@ -358,7 +371,8 @@ def _batch_row(point, folder, t, h, codes, args, times, wall):
         w.writerows(zip(t, hmin, h[:, 0], h[:, -1]))
     row = {**point, "status": status, "reason": reason, "t_final": float(t[-1]),
            "h_min_final": float(hmin[-1]), "beads_final": int(beads[-1]),
-           "beads_max": int(beads.max()), "bead_ratio_max": top, "wall_s": wall, "folder": str(out)}
+           "beads_max": int(lasting.max()), "bead_ratio_max": top, "wall_s": wall,
+           "folder": str(out)}
     if status == "breakup":
         row["breakup_time"] = float(t[-1])
     for tq in times:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from jaxvisco.cli._main import main
-from jaxvisco.cli._sweep import read_sweep_spec
+from jaxvisco.cli._sweep import bead_ratios, count_beads, read_sweep_spec
 
 SPEC = """[scene]
 fidelity = "1d"
@@ -48,6 +48,10 @@ def _rows(folder):
     ("[sweep]\nG = [0.1]\n[record]\ntimes = 3\n", "times must be a list"),
     ("[sweep]\nG = [0.1]\n[record]\nsteps = [3]\n", "[record] steps: unknown"),
     ("[sweep]\nG = [-0.1]\n", "not a valid collapse call"),
+    ("[sweep]\nG = [0.1]\n[engine]\nbatch = 4\n", "batch applies to a slender-jet scene"),
+    ("[scene]\nfidelity = '1d'\nrtol = 'off'\n[sweep]\nG = [0.1]\n[engine]\nbatch = 0\n",
+     "batch must be a positive integer"),
+    ("[sweep]\nG = [0.1]\n[engine]\nworkers = 4\n", "[engine] workers: unknown"),
 ])
 def test_a_bad_spec_is_refused_with_one_line(tmp_path, capsys, text, match):
     (tmp_path / "s.toml").write_text(text)
@@ -70,6 +74,85 @@ def test_the_points_of_a_spec():
     for name, (a, b) in (("G", (0.0, 1.0)), ("Oh", (1.0, 3.0))):
         v = np.array([p[name] for p in lhs["points"][:8]])
         assert sorted(np.floor((v - a) / (b - a) * 8).astype(int)) == list(range(8))
+
+
+def test_beads_of_analytic_profiles():
+    """On z in [0, 2 pi] (mirror planes at both ends, the main drop at 2 pi): a thread of
+    radius 0.1 holding a satellite of radius 0.4 at the neck's plane and a bead of 0.3 at
+    z = 2 has ratios 4 and 3; a thread with 2% ripples has none at or above 1.05, and one
+    with an odd-even ripple of +-50% (ratio 3, but each col one point away) has none
+    resolved; the cosine bridge of the scene has no maximum but the main drop."""
+    z = np.linspace(0, 2 * np.pi, 401)
+    drop = 1.5 * np.exp(-((z - 2 * np.pi) / 0.8) ** 2)
+    thread = 0.1 + drop
+    h = np.maximum.reduce([thread, 0.4 * np.exp(-(z / 0.3) ** 2),
+                           0.3 * np.exp(-((z - 2.0) / 0.2) ** 2)])
+    np.testing.assert_allclose(sorted(bead_ratios(h)), [3.0, 4.0], rtol=1e-3)
+    assert count_beads(h) == 2 and count_beads(h, ratio=3.5) == 1
+    rippled = thread * (1 + 0.02 * np.sin(40 * z))
+    assert len(bead_ratios(rippled)) > 5 and np.all(bead_ratios(rippled) < 1.05)
+    assert count_beads(rippled) == 0
+    odd_even = thread * (1 + 0.5 * (-1.0) ** np.arange(z.size))
+    assert len(bead_ratios(odd_even, min_points=1)) > 100 and count_beads(odd_even) == 0
+    assert len(bead_ratios(1 - 0.05 * np.cos(z / 2))) == 0
+
+
+BATCHED = """[scene]
+fidelity = "1d"
+model = "oldroyd-b"
+G = 0.0395
+nxi = 101
+rtol = "off"
+dt = 0.25
+t-end = 30
+[sweep]
+lam = [3.0, 30.0]
+Oh = [0.2, 0.79]
+[record]
+times = [10, 20]
+[engine]
+batch = 4
+"""
+
+
+def test_a_batched_slender_sweep_finds_the_satellite_bead(tmp_path, capsys):
+    """Four elasto-capillary threads (Oldroyd-B, G = 0.0395) as one vmapped batch at the
+    slender-jet level in fixed steps: every row has its profiles and beads. At De = 3 a
+    satellite bead (at least twice its thread's radius, over two stored profiles) forms at
+    Oh = 0.2 and none at Oh = 0.79, where the profile has no maximum but the main drop: a
+    satellite bead needs inertia (Bhat et al. 2010, Nature Phys. 6, 625). The De = 3,
+    Oh = 0.2 thread then outruns the fixed mesh: its row is failed, held at its last good
+    state, with the others complete."""
+    (tmp_path / "s.toml").write_text(BATCHED)
+    out = tmp_path / "o"
+    assert main(["sweep", str(tmp_path / "s.toml"), "--out", str(out), "--workers", "1"]) == 0
+    assert "in batches of 4" in capsys.readouterr().out
+    rows = {(float(r["lam"]), float(r["Oh"])): r for r in _rows(out)}
+    assert len(rows) == 4
+    for r in rows.values():
+        P = np.load(os.path.join(r["folder"], "profiles.npz"))
+        assert P["t"][-1] == pytest.approx(float(r["t_final"]), rel=1e-15)
+        assert float(r["h_min_final"]) == pytest.approx(P["h"][-1].min(), rel=1e-15)
+        assert int(r["beads_max"]) == max(min(count_beads(a), count_beads(b))
+                                          for a, b in zip(P["h"][1:], P["h"][:-1]))
+    bead, none = rows[(3.0, 0.2)], rows[(3.0, 0.79)]
+    assert int(bead["beads_max"]) >= 1 and float(bead["bead_ratio_max"]) >= 2.0
+    assert int(none["beads_max"]) == 0 and float(none["bead_ratio_max"]) == 1.0
+    assert bead["status"] == "failed" and "fixed mesh" in bead["reason"]
+    assert float(bead["t_final"]) < 30
+    assert all(rows[k]["status"] == "completed" for k in ((3.0, 0.79), (30.0, 0.2), (30.0, 0.79)))
+    assert (out / "bead_map.png").stat().st_size > 5000
+
+
+def test_the_example_specs_load():
+    """examples/sweep.toml (3 x 3 adaptive 1D points) and examples/beads.toml (16 x 16 1D
+    points in fixed steps, batched, log-spaced over the Deborah and Ohnesorge numbers)."""
+    root = Path(__file__).resolve().parents[2] / "examples"
+    small = read_sweep_spec(root / "sweep.toml")
+    assert len(small["points"]) == 9 and small["batch"] is None
+    beads = read_sweep_spec(root / "beads.toml")
+    assert len(beads["points"]) == 256 and beads["batch"] == 1
+    assert beads["log"] == ["lam", "Oh"] and beads["points"][-1] == {"lam": 100.0, "Oh": 3.0}
 
 
 def read_sweep_spec_text(text):

@@ -210,6 +210,34 @@ def test_gradient_through_a_checkpointed_run():
     assert float(jax.jacfwd(final)(2.0)) == pytest.approx(fd, rel=1e-6)
 
 
+def test_a_held_run_stays_at_its_last_good_state():
+    """``hold_failed``: a member of a vmapped batch whose residual turns NaN after t = 0.52
+    keeps the state, time and failure code of its last good step (t = 0.5) to the end, with
+    no NaN; the other member equals its run without holding to round-off (the held member
+    changes nothing of it), and so does the held member up to its failure."""
+    u0 = jnp.full((5, 3), 1.0)
+
+    def failing(u_dot, u, gl, t, args):
+        k, t_fail = args
+        R, gl = cubic_decay(u_dot, u, gl, t, k)
+        return R + jnp.where(t > t_fail, jnp.nan, 0.0), gl
+
+    def run(args, hold):
+        return _bdf.integrate_fixed(failing, u0, jnp.zeros(0), args, t0=0.0, dt=0.1,
+                                    n_steps=12, hold_failed=hold)
+
+    ks, fails = jnp.asarray([2.0, 3.0]), jnp.asarray([jnp.inf, 0.52])
+    ts, us, _, codes = jax.jit(jax.vmap(lambda a: run(a, True)))((ks, fails))
+    codes = np.asarray(codes)
+    assert np.all(codes[0] == 0) and np.all(codes[1, :5] == 0) and np.all(codes[1, 5:] != 0)
+    np.testing.assert_allclose(ts[1], [0.1, 0.2, 0.3, 0.4] + [0.5] * 8, rtol=1e-14)
+    assert np.all(np.isfinite(us)) and bool(jnp.all(us[1, 4:] == us[1, 4]))
+    for m in range(2):
+        _, free, _, _ = run((ks[m], jnp.asarray(jnp.inf)), False)
+        last = 12 if m == 0 else 5
+        np.testing.assert_allclose(us[m, :last], free[:last], rtol=1e-13, atol=0)
+
+
 def _adaptive(**kw):
     u0 = exact(0.0, height(0.0) * ETA, XI)
     opts = dict(t0=0.0, t_end=3.0, dt0=0.01, rtol=1e-5, atol=1e-8, reuse_factors=True,

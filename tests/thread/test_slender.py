@@ -178,6 +178,22 @@ def test_a_batch_of_runs_is_one_vmapped_program():
     assert float(hb[0, -1]) < float(hb[1, -1]) < float(hb[2, -1]) < 0.95
 
 
+def test_a_batch_takes_materials_of_one_structure():
+    """``collapse_slender_batch`` refuses, before compiling, materials that one program cannot
+    carry (another model, lam = inf beside a finite lam) and an eps outside [0, 1)."""
+    kw = dict(n_xi=31, dt=0.5, n_steps=4)
+    with pytest.raises(ValueError, match="share one structure"):
+        jv.collapse_slender_batch([jv.OldroydB(0.1, 10.0, 0.5), jv.Giesekus(0.1, 10.0, 0.2, 0.5)],
+                                  eps=0.05, **kw)
+    with pytest.raises(ValueError, match="share one structure"):
+        jv.collapse_slender_batch([jv.OldroydB(0.1, 10.0, 0.5),
+                                   jv.OldroydB(0.1, float("inf"), 0.5)], eps=0.05, **kw)
+    with pytest.raises(ValueError, match="eps"):
+        jv.collapse_slender_batch([jv.OldroydB(0.1, 10.0, 0.5)], eps=[1.2], **kw)
+    with pytest.raises(ValueError, match="at least one"):
+        jv.collapse_slender_batch([], eps=0.05, **kw)
+
+
 def test_cli_fidelity_0d(tmp_path, capsys):
     """The filament ODE from the neck: a Newtonian filament thins linearly at
     ``R' = -1 / (6 Oh)`` (:func:`jaxvisco.rheometry.caber`), so from R0 = 0.95 it breaks at
