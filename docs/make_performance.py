@@ -406,7 +406,7 @@ def _sweep(p):
                    f"{b['points']} {_fmt(b['batch_16_s'])} s against batches of 1 (one "
                    f"compiled program, the points one after another) {_fmt(b['batch_1_s'])} s "
                    f"(ratio {_fmt(b['ratio_batch16_over_batch1'])}); the largest difference "
-                   f"of their h_min at the recorded times {P(b['max_h_min_difference'], 2)}.\n")
+                   f"of their h_min at the recorded times {_fmt(b['max_h_min_difference'], 2)}.\n")
     out.append(_source("sweep", None, p))
     return out
 
@@ -423,12 +423,13 @@ def _bead_map(b):
             f"Oldroyd-B with G = {b['G']} (the elasto-capillary scene's modulus), {b['grid']}, "
             f"fixed steps dt = {b['dt']} to t = {b['t_end']}, over the Deborah number lam "
             f"(rows) and the solvent Ohnesorge number (columns): each cell is the most beads "
-            f"on the half period at any stored time (a local maximum of h at least twice its "
-            f"thread's radius) and the status's initial (completed, breakup: h_min reached "
-            f"h-break, failed: a fixed step could not follow the neck). {b['points']} points "
+            f"on the half period that lasted two stored profiles (a resolved local maximum of h "
+            f"at least twice its thread's radius, the main drop left out) and the status's "
+            f"initial (completed; breakup: h_min reached h-break; failed: a Newton step "
+            f"failed, where the fixed mesh no longer resolves the neck). {b['points']} points "
             f"in {_fmt(b['wall_s'])} s on {b['workers']} workers; {counts}; "
             f"{b['with_beads']} with a bead.\n",
-            _table(["De \\ Oh"] + [P(oh, 2) for oh in ohs], rows)]
+            _table(["De \\ Oh"] + [_fmt(oh, 2) for oh in ohs], rows)]
 
 
 def _solver(s):

@@ -28,6 +28,15 @@ def _fixed(fn):
     assert t.shape == (3,) and h.shape == (3, 21) and codes.shape == (2,)
 
 
+def _batch():
+    """The batch's shapes, traced without compiling: (B, n_steps + 1), (B, n_steps + 1,
+    n_xi), (B, n_steps)."""
+    out = jax.eval_shape(lambda: jv.collapse_slender_batch(
+        [FIG3, FIG3], eps=[0.05, 0.1], n_xi=21, dt=0.5, n_steps=2))
+    t, h, codes = out
+    assert t.shape == (2, 3) and h.shape == (2, 3, 21) and codes.shape == (2, 2)
+
+
 def _run(fn):
     run = fn(FIG3, **SHORT)
     assert isinstance(run, jv.Collapse) and run.status == "completed", run.message
@@ -97,6 +106,7 @@ CALLS = {
     "collapse_mixed_fixed": lambda tmp: _fixed(jv.collapse_mixed_fixed),
     "collapse_slender_fixed": lambda tmp: _fixed(
         lambda m, n_eta, **kw: jv.collapse_slender_fixed(m, **kw)),
+    "collapse_slender_batch": lambda tmp: _batch(),
     "elastic_equilibrium": lambda tmp: _equilibrium(),
     "fit": lambda tmp: _fit(),
     "fit_loss": lambda tmp: _fit_loss(),
