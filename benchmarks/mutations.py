@@ -27,6 +27,8 @@ MESH = ["tests/thread/test_moving_mesh.py", "tests/solver/test_local.py"]
 FORMS = ["tests/thread/test_conformation_forms.py"]
 SLENDER = ["tests/thread/test_slender.py"]
 THINNING_FIT = ["tests/fitting/test_thinning.py"]
+SWEEP = ["tests/cli/test_sweep.py"]
+BDF = ["tests/solver/test_bdf.py"]
 
 # name: (file, the line as it is, the mutated line, the tests that should catch it)
 MUTATIONS = {
@@ -148,6 +150,19 @@ MUTATIONS = {
     "window fit: lambda_E = -1 / (2 slope)": (
         "jaxvisco/fitting/_thinning.py", "lam = -1.0 / (3.0 * slope)",
         "lam = -1.0 / (2.0 * slope)", THINNING_FIT),
+    # the batched sweeps
+    "held run: the time goes on after a failure": (
+        "jaxvisco/solver/_bdf.py", "jnp.where(ok, g, g_prev), jnp.where(ok, t + dt, t),",
+        "jnp.where(ok, g, g_prev), t + dt,", BDF),
+    "held run: the failed iterate kept": (
+        "jaxvisco/solver/_bdf.py", "new = (jnp.where(ok, sol.u, u), jnp.where(ok, u, u_prev),",
+        "new = (sol.u, jnp.where(ok, u, u_prev),", BDF),
+    "beads: the lower col": (
+        "jaxvisco/cli/_sweep.py", "out.append(h[i] / max(left_col, right_col))",
+        "out.append(h[i] / min(left_col, right_col))", SWEEP),
+    "beads: unresolved maxima counted": (
+        "jaxvisco/cli/_sweep.py", "if min(i - left_at, right_at - i) >= min_points:",
+        "if True:", SWEEP),
     # the material core
     "material: slip gradient's second term": (
         "jaxvisco/materials/_kinematics.py",

@@ -78,17 +78,19 @@ def test_the_points_of_a_spec():
 
 def test_beads_of_analytic_profiles():
     """On z in [0, 2 pi] (mirror planes at both ends, the main drop at 2 pi): a thread of
-    radius 0.1 holding a satellite of radius 0.4 at the neck's plane and a bead of 0.3 at
-    z = 2 has ratios 4 and 3; a thread with 2% ripples has none at or above 1.05, and one
-    with an odd-even ripple of +-50% (ratio 3, but each col one point away) has none
-    resolved; the cosine bridge of the scene has no maximum but the main drop."""
+    radius 0.1, stepping up to 0.15 at z = 1.6, holding a satellite of radius 0.4 at the
+    neck's plane and a bead of 0.36 at z = 2: the satellite's ratio is 0.4 / 0.1 = 4, the
+    bead's 0.36 / 0.15 = 2.4 (its col is the higher of its two, the thread on the drop's
+    side). A thread with 2% ripples has none at or above 1.05, one with an odd-even ripple
+    of +-50% (ratio 3, but each col one point away) none resolved; the cosine bridge of the
+    scene has no maximum but the main drop."""
     z = np.linspace(0, 2 * np.pi, 401)
     drop = 1.5 * np.exp(-((z - 2 * np.pi) / 0.8) ** 2)
-    thread = 0.1 + drop
+    thread = 0.1 + 0.05 * (1 + np.tanh((z - 1.6) / 0.02)) / 2 + drop
     h = np.maximum.reduce([thread, 0.4 * np.exp(-(z / 0.3) ** 2),
-                           0.3 * np.exp(-((z - 2.0) / 0.2) ** 2)])
-    np.testing.assert_allclose(sorted(bead_ratios(h)), [3.0, 4.0], rtol=1e-3)
-    assert count_beads(h) == 2 and count_beads(h, ratio=3.5) == 1
+                           0.36 * np.exp(-((z - z[128]) / 0.1) ** 2)])  # z[128] ~ 2.01
+    np.testing.assert_allclose(sorted(bead_ratios(h)), [2.4, 4.0], rtol=1e-3)
+    assert count_beads(h) == 2 and count_beads(h, ratio=3.0) == 1
     rippled = thread * (1 + 0.02 * np.sin(40 * z))
     assert len(bead_ratios(rippled)) > 5 and np.all(bead_ratios(rippled) < 1.05)
     assert count_beads(rippled) == 0
