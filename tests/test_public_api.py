@@ -29,12 +29,13 @@ def _fixed(fn):
 
 
 def _batch():
-    """The batch's shapes, traced without compiling: (B, n_steps + 1), (B, n_steps + 1,
-    n_xi), (B, n_steps)."""
+    """The batch's shapes, traced without compiling: t (B, n_steps + 1), h and z
+    (B, n_steps + 1, n_xi), codes (B, n_steps)."""
     out = jax.eval_shape(lambda: jv.collapse_slender_batch(
         [FIG3, FIG3], eps=[0.05, 0.1], n_xi=21, dt=0.5, n_steps=2))
-    t, h, codes = out
-    assert t.shape == (2, 3) and h.shape == (2, 3, 21) and codes.shape == (2, 2)
+    t, h, codes, z = out
+    assert t.shape == (2, 3) and h.shape == z.shape == (2, 3, 21) and codes.shape == (2, 2)
+    assert out.h is h and out.z is z
 
 
 def _run(fn):

@@ -23,16 +23,17 @@ point only: the pool is started again and the point rerun. Each worker runs many
 structure (model, grid, fidelity) compiles once per worker; the persistent compilation cache
 shares the programs between workers and sweeps.
 
-A slender-jet scene in fixed steps on the fixed mesh (``fidelity = "1d"``, ``rtol = "off"``)
-is run in batches instead: ``batch`` points of equal structure (model, grid, steps) in one
+A slender-jet scene in fixed steps (``fidelity = "1d"``, ``rtol = "off"``, on any mesh) is
+run in batches instead: ``batch`` points of equal structure (model, grid, steps) in one
 program under ``jax.vmap`` (:func:`jaxvisco.collapse_slender_batch`), a member whose Newton
 step fails held at its last good state. Its rows add the beads of the profile
 (:func:`count_beads`): ``beads_final`` at the last good state, ``beads_max`` the most that
 last two stored profiles (so not the blow-up before a failed step) and ``bead_ratio_max``
 the largest radius of a resolved local maximum over its col, also over two profiles
 (:func:`bead_ratios`; 1 where there is none); the status is breakup where h_min reached
-``h-break``, failed where a step's Newton solve failed first (the fixed mesh does not
-resolve a fast neck: adaptive steps on a moving mesh may go further), completed otherwise. The
+``h-break``, failed where a step's Newton solve failed first (fixed steps, on the fixed mesh
+above all, do not follow a fast neck: adaptive steps on a moving mesh may go further),
+completed otherwise. The
 default ``batch`` is 1 on a CPU, where one program over the batch ran slower than its
 points one after another (``benchmarks/results/sweep.json``), and 32 on an accelerator.
 
@@ -221,7 +222,7 @@ def read_sweep_spec(path: Path) -> dict:
     batched = all(_batchable(point_args(scene, p)) for p in points[:1] + points[-1:])
     if batch is not None and not batched:
         raise CLIError(f"{path}: [engine] batch applies to a slender-jet scene in fixed steps "
-                       f"on the fixed mesh (fidelity = \"1d\", rtol = \"off\", a single mode)")
+                       f"(fidelity = \"1d\", rtol = \"off\", a single mode)")
     if batched and batch is None:
         import jax
 
@@ -241,8 +242,8 @@ def point_args(scene: dict, point: dict):
 
 
 def _batchable(args) -> bool:
-    return (args.fidelity == "1d" and args.rtol is None and args.mesh == "fixed"
-            and args.modes is None and not args.resume)
+    return (args.fidelity == "1d" and args.rtol is None and args.modes is None
+            and not args.resume)
 
 
 def _columns(spec):
@@ -332,7 +333,7 @@ def count_beads(h, *, ratio: float = BEAD_RATIO) -> int:
     return int(np.sum(bead_ratios(h) >= ratio))
 
 
-def _batch_row(point, folder, t, h, codes, args, times, wall):
+def _batch_row(point, folder, t, h, codes, z, args, times, wall):
     """The table row and the folder (history.csv, profiles.npz, summary.json) of one
     member of a batch."""
     from .._status import NewtonResult
@@ -350,12 +351,13 @@ def _batch_row(point, folder, t, h, codes, args, times, wall):
     elif len(bad):
         status = "failed"
         reason = (f"Newton's solve of the step to t = {t[last] + args.dt:.6g} failed "
-                  f"({NewtonResult(int(codes[last])).message}) at h_min = {hmin[last]:.3g}: the "
-                  f"fixed mesh and step stop here (adaptive steps on a moving mesh, "
-                  f"mesh = \"thinning\", may go further)")
+                  f"({NewtonResult(int(codes[last])).message}) at h_min = {hmin[last]:.3g}: "
+                  + ("the fixed mesh and step stop here (adaptive steps on a moving mesh, "
+                     "mesh = \"thinning\", may go further)" if args.mesh == "fixed" else
+                     "the fixed steps stop here (adaptive steps may go further)"))
     else:
         status, reason = "completed", f"reached t = {t[last]:.6g}"
-    t, h, hmin = t[:last + 1], h[:last + 1], hmin[:last + 1]
+    t, h, z, hmin = t[:last + 1], h[:last + 1], z[:last + 1], hmin[:last + 1]
     keep = np.unique(np.linspace(0, last, min(STORED_PROFILES, last + 1)).astype(int))
     ratios = [bead_ratios(h[k]) for k in keep]
     beads = np.array([int(np.sum(r >= BEAD_RATIO)) for r in ratios])
@@ -363,8 +365,7 @@ def _batch_row(point, folder, t, h, codes, args, times, wall):
     lasting = np.minimum(beads[1:], beads[:-1]) if len(beads) > 1 else beads
     top = max((min(float(a.max()), float(b.max())) for a, b in zip(ratios[1:], ratios[:-1])
                if len(a) and len(b)), default=1.0)
-    np.savez_compressed(out / "profiles.npz", t=t[keep], z=np.linspace(0, 2 * np.pi, h.shape[1]),
-                        h=h[keep], beads=beads)
+    np.savez_compressed(out / "profiles.npz", t=t[keep], z=z[keep], h=h[keep], beads=beads)
     with open(out / "history.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["t", "h_min", "h_neck", "h_bulge"])
@@ -410,9 +411,9 @@ def run_batch(scene: dict, items: list, times: list, cache_dir=None, size: int =
         n_steps = max(1, math.ceil(a.t_end / a.dt - 1e-9))
         t0 = time.perf_counter()
         try:
-            T, H, C = collapse_slender_batch(mats, eps=eps, n_xi=a.nxi, dt=a.dt,
-                                             n_steps=n_steps, polymer_field=a.polymer_field)
-            T, H, C = np.asarray(T), np.asarray(H), np.asarray(C)
+            T, H, C, Z = (np.asarray(x) for x in collapse_slender_batch(
+                mats, eps=eps, n_xi=a.nxi, dt=a.dt, n_steps=n_steps,
+                polymer_field=a.polymer_field, mesh=a.mesh))
         except (ValueError, TypeError) as e:
             for i, _, _ in group:
                 rows[i] = {**items[i][0], "status": "error", "reason": str(e),
@@ -420,7 +421,8 @@ def run_batch(scene: dict, items: list, times: list, cache_dir=None, size: int =
             continue
         wall = (time.perf_counter() - t0) / len(group)
         for b, (i, _, args) in enumerate(group):
-            rows[i] = _batch_row(items[i][0], items[i][1], T[b], H[b], C[b], args, times, wall)
+            rows[i] = _batch_row(items[i][0], items[i][1], T[b], H[b], C[b], Z[b], args, times,
+                                 wall)
     return rows
 
 
@@ -482,7 +484,7 @@ def _tasks(spec, out: Path, done) -> list:
     groups = {}
     for k, p, f in todo:
         args = point_args(spec["scene"], p)
-        key = (args.model, args.nxi, args.dt, args.t_end, args.polymer_field,
+        key = (args.model, args.nxi, args.dt, args.t_end, args.polymer_field, args.mesh,
                math.isinf(float(args.lam)))
         groups.setdefault(key, []).append((k, p, f))
     tasks = []

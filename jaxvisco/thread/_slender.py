@@ -31,6 +31,7 @@ the rate ``int pi h^2 (3 Oh v_z^2 + eps_p) dz`` (the history's dissipation colum
 """
 
 import math
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -57,8 +58,8 @@ from ._axisym import (
 from ._defaults import SLENDER as _D
 from ._threadrun import HISTORY, Collapse, SceneResidual, check_run_options, drive, pinch_text
 
-__all__ = ["SLENDER_HISTORY", "SlenderScene", "collapse_slender", "collapse_slender_batch",
-           "collapse_slender_fixed"]
+__all__ = ["SLENDER_HISTORY", "SlenderBatch", "SlenderScene", "collapse_slender",
+           "collapse_slender_batch", "collapse_slender_fixed"]
 
 SLENDER_HISTORY = HISTORY + ("slope_max",)
 
@@ -386,16 +387,29 @@ def collapse_slender_fixed(material: AbstractMaterial, *, eps, n_xi: int, dt: fl
     return jnp.concatenate([jnp.zeros(1), ts]), h, codes
 
 
+class SlenderBatch(NamedTuple):
+    """What :func:`collapse_slender_batch` returns: ``t`` (B, n_steps + 1), the time of each
+    member's state (frozen after a failure); ``h`` (B, n_steps + 1, n_xi); ``codes``
+    (B, n_steps), the Newton result codes of the steps, nonzero from a member's first failure
+    on; ``z`` (B, n_steps + 1, n_xi), the axial positions of ``h`` (xi on the fixed mesh)."""
+
+    t: jax.Array
+    h: jax.Array
+    codes: jax.Array
+    z: jax.Array
+
+
 def collapse_slender_batch(materials, *, eps, n_xi: int, dt: float, n_steps: int,
-                           polymer_field: str = "auto", newton: dict | None = None):
-    """A batch of fixed-step runs of :func:`collapse_slender_fixed` in one program, under
-    ``jax.vmap``: ``materials`` a sequence of single-mode materials of one model (equal in
-    everything but their parameters' values, and all with ``lam = inf`` or all finite),
-    ``eps`` one value or one per material. A member whose Newton step fails is held at its
-    last good state (:func:`jaxvisco.solver._bdf.integrate_fixed`, ``hold_failed``), so the
-    others go on at full speed. Returns ``(t, h, codes)``: ``t`` (B, n_steps + 1), the time
-    of each member's state (frozen after a failure), ``h`` (B, n_steps + 1, n_xi) and the
-    step codes (B, n_steps), nonzero from a member's first failure on."""
+                           polymer_field: str = "auto", mesh="fixed",
+                           newton: dict | None = None) -> SlenderBatch:
+    """A batch of fixed-step slender-jet runs from rest in one program, under ``jax.vmap``
+    (as :func:`collapse_slender_fixed`, one member per material): ``materials`` a sequence of
+    single-mode materials of one model (equal in everything but their parameters' values,
+    and all with ``lam = inf`` or all finite), ``eps`` one value or one per material,
+    ``mesh`` as for :func:`jaxvisco.collapse` (the moving meshes follow the thread in these
+    fixed steps too). A member whose Newton step fails is held at its last good state
+    (:func:`jaxvisco.solver._bdf.integrate_fixed`, ``hold_failed``), so the others go on at
+    full speed. Returns a :class:`SlenderBatch` ``(t, h, codes, z)``."""
     ensure_x64()
     materials = list(materials)
     if not materials:
@@ -403,19 +417,22 @@ def collapse_slender_batch(materials, *, eps, n_xi: int, dt: float, n_steps: int
     eps = np.broadcast_to(np.asarray(eps, np.float64), (len(materials),))
     for e in eps:
         check("eps", float(e), lower=0.0, upper=1.0, upper_open=True)
-    scene = SlenderScene(materials[0], n_xi=n_xi, eps=0.0, polymer_field=polymer_field)
+    scene = SlenderScene(materials[0], n_xi=n_xi, eps=0.0, polymer_field=polymer_field,
+                         mesh=mesh)
     first = jax.tree.structure(materials[0])
     for m in materials[1:]:
         same = (jax.tree.structure(m) == first
-                and SlenderScene(m, n_xi=n_xi, eps=0.0, polymer_field=polymer_field) == scene)
+                and SlenderScene(m, n_xi=n_xi, eps=0.0, polymer_field=polymer_field,
+                                 mesh=mesh) == scene)
         if not same:
             raise ValueError(f"collapse_slender_batch: the materials must share one structure "
                              f"(model, static options, lam finite or not); {m!r} differs from "
                              f"{materials[0]!r}")
     stacked = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v, jnp.float64) for v in x]),
                            *materials)
-    return _batch(scene.structure(), stacked, jnp.asarray(eps), dt=float(dt),
-                  n_steps=int(n_steps), newton=tuple(sorted((newton or {}).items())))
+    return SlenderBatch(*_batch(scene.structure(), stacked, jnp.asarray(eps), dt=float(dt),
+                                n_steps=int(n_steps),
+                                newton=tuple(sorted((newton or {}).items()))))
 
 
 @eqx.filter_jit
@@ -427,7 +444,9 @@ def _batch(scene, materials, eps, *, dt, n_steps, newton):
         ts, us, _, codes = _bdf.integrate_fixed(
             Residual(scene), u0, jnp.zeros((0,)), material, t0=0.0, dt=dt, n_steps=n_steps,
             newton={"chord": False, **dict(newton)}, hold_failed=True)
-        return (jnp.concatenate([jnp.zeros(1), ts]),
-                jnp.concatenate([u0[None, :, 0], us[:, :, 0]], axis=0), codes)
+        u = jnp.concatenate([u0[None], us], axis=0)
+        z = (u[:, :, 3] if scene.mesh is not None
+             else jnp.broadcast_to(jnp.asarray(scene.grid.xi), u.shape[:2]))
+        return jnp.concatenate([jnp.zeros(1), ts]), u[:, :, 0], codes, z
 
     return jax.vmap(one)(materials, eps)

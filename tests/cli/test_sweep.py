@@ -155,6 +155,10 @@ def test_the_example_specs_load():
     beads = read_sweep_spec(root / "beads.toml")
     assert len(beads["points"]) == 256 and beads["batch"] == 1
     assert beads["log"] == ["lam", "Oh"] and beads["points"][-1] == {"lam": 100.0, "Oh": 3.0}
+    # fixed steps batch on a moving mesh too (the default batch on a CPU: 1); adaptive do not
+    moving = '[scene]\nfidelity = "1d"\nrtol = "off"\nmesh = "thinning"\n[sweep]\nG = [0.1]\n'
+    assert read_sweep_spec_text(moving)["batch"] == 1
+    assert read_sweep_spec_text(moving.replace('rtol = "off"\n', ""))["batch"] is None
 
 
 def read_sweep_spec_text(text):

@@ -178,6 +178,33 @@ def test_a_batch_of_runs_is_one_vmapped_program():
     assert float(hb[0, -1]) < float(hb[1, -1]) < float(hb[2, -1]) < 0.95
 
 
+@pytest.mark.slow
+def test_a_batch_on_the_thinning_mesh():
+    """``collapse_slender_batch(mesh="thinning")``: two eps of one Oldroyd-B thread (41
+    points, 30 steps of 0.5) in one program on the moving mesh (40 s, two programs). Its
+    points stay ordered between the mirror planes 0 and 2 pi and move (by 0.029); the volume
+    int pi h^2 dz (trapezoid on the moving points) stays that of the start to the
+    trapezoid rule's error on 41 points (bound 1e-3; measured 4.0e-4, the fixed mesh's own
+    3.7e-4); h_min agrees with the fixed mesh's batch within their grid errors (bound 1e-5,
+    measured 1.6e-6); the larger eps thins faster."""
+    mats = [jv.OldroydB(0.0395, 30.0, 0.79)] * 2
+    kw = dict(eps=[0.05, 0.1], n_xi=41, dt=0.5, n_steps=30)
+    moving = jv.collapse_slender_batch(mats, mesh="thinning", **kw)
+    fixed = jv.collapse_slender_batch(mats, **kw)
+    assert bool(jnp.all(moving.codes == 0)) and bool(jnp.all(fixed.codes == 0))
+    z, h = np.asarray(moving.z), np.asarray(moving.h)
+    np.testing.assert_allclose(z[:, :, 0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(z[:, :, -1], 2 * np.pi, rtol=1e-12)
+    assert np.all(np.diff(z, axis=-1) > 0)
+    assert np.abs(z[:, -1] - np.asarray(fixed.z)[:, -1]).max() > 0.01  # it moved
+    volume = np.trapezoid(np.pi * h**2, z, axis=-1)
+    drift = np.abs(volume / volume[:, :1] - 1).max()
+    assert drift < 1e-3, drift
+    diff = np.abs(h.min(-1) - np.asarray(fixed.h).min(-1)).max()
+    assert diff < 1e-5, diff
+    assert h[1, -1].min() < h[0, -1].min() < 0.95
+
+
 def test_a_batch_takes_materials_of_one_structure():
     """``collapse_slender_batch`` refuses, before compiling, materials that one program cannot
     carry (another model, lam = inf beside a finite lam) and an eps outside [0, 1)."""
