@@ -1,7 +1,8 @@
 """A regime map of the Fig. 3 bridge by ``jaxvisco sweep``, and what running points on
 long-lived workers saves against one command-line call per point.
 
-    python benchmarks/sweep.py [--nxi 101] [--parts map,compile,beads,batch] [--out FILE]
+    python benchmarks/sweep.py [--nxi 101] [--parts map,compile,beads,beads-thinning,batch]
+                               [--out FILE]
 
 - map: method I (2D, 9 x NXI, lam = inf, eps = 0.05, to a plateau or t = 400) over 6 moduli
   G from 0.005 to 0.1 (log-spaced) and Oh = 0.3, 0.79, 3, on two local workers; each point's
@@ -17,6 +18,7 @@ long-lived workers saves against one command-line call per point.
   workers: each point's status
   and beads (``bead_ratio_max``, ``beads_max``), and per De the largest Oh with a bead
   (Bhat et al. 2010, Nature Phys. 6, 625: a satellite bead needs inertia, none at large Oh);
+- beads-thinning: the same on the thinning mesh (``mesh = "thinning"``, fixed steps);
 - batch: 16 of those points (4 x 4) on one worker as one ``jax.vmap`` batch of 16 against
   batches of 1 (the points one after another in one compiled program), each from an empty
   cache, and the largest difference of their h_min at t = 10, 20, 50.
@@ -41,7 +43,7 @@ import jaxvisco as jv
 
 G = [float(g) for g in np.geomspace(0.005, 0.1, 6)]
 OH = [0.3, 0.79, 3.0]
-PARTS = ("map", "compile", "beads", "batch")
+PARTS = ("map", "compile", "beads", "beads-thinning", "batch")
 BEAD_SPEC = Path(__file__).parent.parent / "examples" / "beads.toml"
 BEAD_TIMES = [10, 20, 50]
 
@@ -87,9 +89,13 @@ def _f(v):
     return float(v) if v not in (None, "") else None
 
 
-def beads_part(d, out):
-    (d / "beads").mkdir()
-    wall, rows = sweep(d / "beads", bead_spec(16, 1), 2)
+def beads_part(d, out, mesh="fixed"):
+    key = "beads" if mesh == "fixed" else f"beads_{mesh}"
+    (d / key).mkdir()
+    text = bead_spec(16, 1)
+    if mesh != "fixed":
+        text = text.replace('rtol = "off"\n', f'rtol = "off"\nmesh = "{mesh}"\n')
+    wall, rows = sweep(d / key, text, 2)
     table = [{"lam": float(r["lam"]), "Oh": float(r["Oh"]), "status": r["status"],
               "t_final": _f(r["t_final"]), "h_min_final": _f(r["h_min_final"]),
               "beads_max": int(r["beads_max"]) if r["beads_max"] else None,
@@ -102,13 +108,13 @@ def beads_part(d, out):
     for r in table:
         if r["beads_max"]:
             by_lam[r["lam"]] = max(by_lam.get(r["lam"], 0.0), r["Oh"])
-    out["beads"] = {"points": len(table), "wall_s": wall, "workers": 2, "grid": "1D x 101",
-                    "dt": 0.25, "t_end": 100, "G": 0.0395, "statuses": statuses,
-                    "with_beads": sum(bool(r["beads_max"]) for r in table),
-                    "largest_Oh_with_bead": {f"{k:.4g}": v for k, v in sorted(by_lam.items())},
-                    "rows": table}
-    print(f"beads: {len(table)} points in {wall:.1f} s on 2 workers; {statuses}; with beads "
-          f"{out['beads']['with_beads']}")
+    out[key] = {"points": len(table), "wall_s": wall, "workers": 2, "grid": "1D x 101",
+                "mesh": mesh, "dt": 0.25, "t_end": 100, "G": 0.0395, "statuses": statuses,
+                "with_beads": sum(bool(r["beads_max"]) for r in table),
+                "largest_Oh_with_bead": {f"{k:.4g}": v for k, v in sorted(by_lam.items())},
+                "rows": table}
+    print(f"{key}: {len(table)} points in {wall:.1f} s on 2 workers; {statuses}; with beads "
+          f"{out[key]['with_beads']}")
 
 
 def batch_part(d, out):
@@ -149,6 +155,8 @@ def main():
             compile_part(d, a, out)
         if "beads" in parts:
             beads_part(d, out)
+        if "beads-thinning" in parts:
+            beads_part(d, out, mesh="thinning")
         if "batch" in parts:
             batch_part(d, out)
     merge_json(out, a.out)

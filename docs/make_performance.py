@@ -400,6 +400,8 @@ def _sweep(p):
                    f"{_fmt(c['ratio_sweep_over_separate'])}).\n")
     if "beads" in p:
         out += _bead_map(p["beads"])
+    if "beads_thinning" in p:
+        out += _bead_map(p["beads_thinning"])
     if "batch" in p:
         b = p["batch"]
         out.append(f"\n{b['points']} of these points on one worker: one `jax.vmap` batch of "
@@ -419,14 +421,18 @@ def _bead_map(b):
     cell = {(r["lam"], r["Oh"]): f"{r['beads_max']}{r['status'][0]}" for r in b["rows"]}
     rows = [(P(lam, 3), *[cell.get((lam, oh), "") for oh in ohs]) for lam in lams]
     counts = ", ".join(f"{k} {v}" for k, v in sorted(b["statuses"].items()))
-    return [f"\n### Bead formation at the slender-jet level\n\n`examples/beads.toml`: "
+    mesh = b.get("mesh", "fixed")
+    where = "" if mesh == "fixed" else f" on the {mesh} mesh"
+    why = ", where the fixed mesh no longer resolves the neck" if mesh == "fixed" else ""
+    return [f"\n### Bead formation at the slender-jet level{where}\n\n`examples/beads.toml`"
+            + ("" if mesh == "fixed" else f' with `mesh = "{mesh}"`') + ": "
             f"Oldroyd-B with G = {b['G']} (the elasto-capillary scene's modulus), {b['grid']}, "
             f"fixed steps dt = {b['dt']} to t = {b['t_end']}, over the Deborah number lam "
             f"(rows) and the solvent Ohnesorge number (columns): each cell is the most beads "
             f"on the half period that lasted two stored profiles (a resolved local maximum of h "
             f"at least twice its thread's radius, the main drop left out) and the status's "
             f"initial (completed; breakup: h_min reached h-break; failed: a Newton step "
-            f"failed, where the fixed mesh no longer resolves the neck). {b['points']} points "
+            f"failed{why}). {b['points']} points "
             f"in {_fmt(b['wall_s'])} s on {b['workers']} workers; {counts}; "
             f"{b['with_beads']} with a bead.\n",
             _table(["De \\ Oh"] + [_fmt(oh, 2) for oh in ohs], rows)]
