@@ -33,9 +33,9 @@ the largest radius of a resolved local maximum over its col, also over two profi
 (:func:`bead_ratios`; 1 where there is none); the status is breakup where h_min reached
 ``h-break``, failed where a step's Newton solve failed first (fixed steps, on the fixed mesh
 above all, do not follow a fast neck: adaptive steps on a moving mesh may go further),
-completed otherwise. The
-default ``batch`` is 1 on a CPU, where one program over the batch ran slower than its
-points one after another (``benchmarks/results/sweep.json``), and 32 on an accelerator.
+completed otherwise. The default ``batch`` is 1 on a CPU, where one program over the batch
+ran slower than its points one after another (``benchmarks/results/sweep.json``), and 32 on
+an accelerator.
 
 Engines: a pool of ``--workers`` spawned processes (default: the number of cores), or with
 ``--scheduler ADDRESS`` a ``dask.distributed`` cluster (``pip install -e ".[sweep]"``).
@@ -383,7 +383,7 @@ def _batch_row(point, folder, t, h, codes, z, args, times, wall):
     return row
 
 
-def run_batch(scene: dict, items: list, times: list, cache_dir=None, size: int = 1) -> list:
+def run_batch(scene: dict, items: list, times: list, size: int = 1, cache_dir=None) -> list:
     """The points ``items`` ((point, folder) pairs) of a batched sweep, in this process:
     :func:`jaxvisco.collapse_slender_batch` on groups of ``size`` (the last group padded
     with its last point, so that every group runs the same program); their rows, in order."""
@@ -474,8 +474,9 @@ class Table:
 
 
 def _tasks(spec, out: Path, done) -> list:
-    """``(ks, fn, args)``: the points not yet done, one per task, or by groups of
-    ``batch`` of equal options outside the material's values for a batched sweep."""
+    """``(ks, fn, args)``, each task run as ``fn(*args, cache_dir)``: the points not yet
+    done, one per task, or by groups of ``batch`` of equal options outside the material's
+    values for a batched sweep."""
     todo = [(k, p, str(out / "runs" / f"{k:04d}")) for k, p in enumerate(spec["points"])
             if k not in done]
     size = spec.get("batch")
@@ -492,12 +493,8 @@ def _tasks(spec, out: Path, done) -> list:
         for j in range(0, len(members), size):
             chunk = members[j:j + size]
             tasks.append((tuple(k for k, _, _ in chunk), run_batch,
-                          (spec["scene"], [(p, f) for _, p, f in chunk], spec["times"])))
+                          (spec["scene"], [(p, f) for _, p, f in chunk], spec["times"], size)))
     return tasks
-
-
-def _call(fn, args, cache_dir, size):
-    return fn(*args, cache_dir, size) if fn is run_batch else fn(*args, cache_dir)
 
 
 def _error_rows(task, reason):
@@ -508,7 +505,7 @@ def _error_rows(task, reason):
     return [(ks[0], {**args[1], "status": "error", "folder": args[2], "reason": reason})]
 
 
-def _local(tasks, workers, cache_dir, size, say):
+def _local(tasks, workers, cache_dir, say):
     """Run ``tasks`` (see :func:`_tasks`) on a pool of spawned processes; yield (k, row) as
     they end. When a worker dies the pool is started again for the tasks not yet done (those
     in flight on the other workers start over too); a task whose pool broke three times is
@@ -521,7 +518,7 @@ def _local(tasks, workers, cache_dir, size, say):
     tries = dict.fromkeys(pending, 0)
     while pending:
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
-        futures = {pool.submit(_call, t[1], t[2], cache_dir, size): j
+        futures = {pool.submit(t[1], *t[2], cache_dir): j
                    for j, t in pending.items()}
         try:
             for f in as_completed(futures):
@@ -540,13 +537,13 @@ def _local(tasks, workers, cache_dir, size, say):
             pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _dask(tasks, address, cache_dir, size):
+def _dask(tasks, address, cache_dir):
     try:
         from dask.distributed import Client, as_completed
     except ImportError:
         raise CLIError("--scheduler needs dask.distributed: pip install -e \".[sweep]\"") from None
     client = address if not isinstance(address, str) else Client(address)
-    futures = {client.submit(_call, t[1], t[2], cache_dir, size, pure=False, retries=2): t
+    futures = {client.submit(t[1], *t[2], cache_dir, pure=False, retries=2): t
                for t in tasks}
     for f in as_completed(futures):
         yield from zip(futures[f][0], f.result())
@@ -641,8 +638,8 @@ def cmd_sweep(args) -> int:
              f"{args.workers} local workers") + (f" (compilation cache {cache})" if cache
                                                   else ""), flush=True)
     t0 = time.perf_counter()
-    engine = (_dask(tasks, args.scheduler, cache, size) if args.scheduler else
-              _local(tasks, args.workers, cache, size, print))
+    engine = (_dask(tasks, args.scheduler, cache) if args.scheduler else
+              _local(tasks, args.workers, cache, print))
     try:
         for k, row in engine:
             table.add(k, row)
