@@ -376,15 +376,24 @@ def collapse_slender_fixed(material: AbstractMaterial, *, eps, n_xi: int, dt: fl
     program). Returns the 3-tuple ``(t, h, codes)``: ``t`` (n_steps + 1,), ``h`` (n_steps + 1,
     n_xi) and the Newton result codes of the steps (check them: a failed step is not
     retried)."""
+    scene = SlenderScene(material, n_xi=n_xi, eps=0.0, polymer_field=polymer_field)
+    t, u, codes = _run_fixed(scene.structure(), material, eps, dt=dt, n_steps=n_steps,
+                             newton=newton)
+    return t, u[:, :, 0], codes
+
+
+def _run_fixed(scene, material, eps, *, dt, n_steps, newton=None, hold_failed=False):
+    """``(t, u, codes)`` of ``n_steps`` fixed BDF2 steps from rest, ``t`` and ``u`` with the
+    initial state first."""
     from ..solver import _bdf
 
-    scene = SlenderScene(material, n_xi=n_xi, eps=0.0, polymer_field=polymer_field)
-    u0 = scene.initial_state(eps)
+    u0 = _initial_state(scene, jnp.asarray(eps, jnp.float64))
     ts, us, _, codes = _bdf.integrate_fixed(Residual(scene), u0, jnp.zeros((0,)), material,
                                             t0=0.0, dt=dt, n_steps=n_steps,
-                                            newton={"chord": False, **(newton or {})})
-    h = jnp.concatenate([u0[None, :, 0], us[:, :, 0]], axis=0)
-    return jnp.concatenate([jnp.zeros(1), ts]), h, codes
+                                            newton={"chord": False, **(newton or {})},
+                                            hold_failed=hold_failed)
+    return (jnp.concatenate([jnp.zeros(1), ts]), jnp.concatenate([u0[None], us], axis=0),
+            codes)
 
 
 class SlenderBatch(NamedTuple):
@@ -437,16 +446,10 @@ def collapse_slender_batch(materials, *, eps, n_xi: int, dt: float, n_steps: int
 
 @eqx.filter_jit
 def _batch(scene, materials, eps, *, dt, n_steps, newton):
-    from ..solver import _bdf
-
     def one(material, e):
-        u0 = _initial_state(scene, e)
-        ts, us, _, codes = _bdf.integrate_fixed(
-            Residual(scene), u0, jnp.zeros((0,)), material, t0=0.0, dt=dt, n_steps=n_steps,
-            newton={"chord": False, **dict(newton)}, hold_failed=True)
-        u = jnp.concatenate([u0[None], us], axis=0)
-        z = (u[:, :, 3] if scene.mesh is not None
-             else jnp.broadcast_to(jnp.asarray(scene.grid.xi), u.shape[:2]))
-        return jnp.concatenate([jnp.zeros(1), ts]), u[:, :, 0], codes, z
+        t, u, codes = _run_fixed(scene, material, e, dt=dt, n_steps=n_steps,
+                                 newton=dict(newton), hold_failed=True)
+        z = jax.vmap(scene.axial)(u)  # xi, broadcast over the steps, on the fixed mesh
+        return t, u[:, :, 0], codes, z
 
     return jax.vmap(one)(materials, eps)
