@@ -29,6 +29,7 @@ SLENDER = ["tests/thread/test_slender.py"]
 THINNING_FIT = ["tests/fitting/test_thinning.py"]
 SWEEP = ["tests/cli/test_sweep.py"]
 BDF = ["tests/solver/test_bdf.py"]
+HOMOGENEOUS = ["tests/thread/test_homogeneous_limit.py"]
 
 # name: (file, the line as it is, the mutated line, the tests that should catch it)
 MUTATIONS = {
@@ -163,6 +164,15 @@ MUTATIONS = {
     "beads: unresolved maxima counted": (
         "jaxvisco/cli/_sweep.py", "if min(i - left_at, right_at - i) >= min_points:",
         "if True:", SWEEP),
+    # the laws as the thread carries them (the homogeneous-flow limit at the stagnation node)
+    "eulerian: every mode relaxes by the first mode's law": (
+        "jaxvisco/thread/_eulerian.py", "rate = rate + mode.relaxation_rate(At3)",
+        "rate = rate + material.modes[0].relaxation_rate(At3) if n_modes > 1 else "
+        "rate + mode.relaxation_rate(At3)", THREAD),
+    "slender: no slip in the polymer's velocity gradient": (
+        "jaxvisco/thread/_slender.py",
+        "La = jax.vmap(lambda L: slip_velocity_gradient(L, material.a))(L)",
+        "La = L", SLENDER + HOMOGENEOUS),
     # the material core
     "material: slip gradient's second term": (
         "jaxvisco/materials/_kinematics.py",

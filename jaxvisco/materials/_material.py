@@ -586,7 +586,9 @@ class MultiMode(eqx.Module, strict=True):
     one solvent viscosity (the modes must carry none).
 
     A multi-mode state is an array ``(n_modes, 3, 3)``; the rheometric protocols and the fits
-    take a ``MultiMode`` wherever they take a material. The thread solvers are single-mode.
+    take a ``MultiMode`` wherever they take a material; of the thread solvers, method I
+    (:func:`jaxvisco.collapse`) carries one conformation tensor per mode, the others are
+    single-mode.
     """
 
     modes: tuple
