@@ -1,6 +1,6 @@
 """Material parameters from a thinning thread, fitted through the thread solvers (issue 34).
 
-    python benchmarks/thinning_fit.py [--parts data fits elastic] [--levels 0d 1d 2d]
+    python benchmarks/thinning_fit.py [--parts data fits fast elastic] [--levels 0d 1d 2d]
 
 - data: the synthetic measurement. The De = 60 elasto-capillary thread (Oldroyd-B, G = 0.0395,
   lam = 60, eta_s = 0.79, eps = 0.05) by method I on 9 x 201 (log-conformation, moving mesh),
@@ -13,6 +13,9 @@
   standard errors and in per cent, LM steps, wall time (with compilation, and, but for 2D,
   of a second fit from the same start: compiled); beside it the classical window line fit's
   lambda_E;
+- fast: the 1D fit's cost against its knobs on the same data: the default (201 fixed points,
+  LM tolerance 1e-10), the tolerance 1e-6 (far below the standard errors of about 1e-2), and
+  101 points on the moving mesh at 1e-6; each fitted twice (with compilation, compiled);
 - elastic: a lam = inf (elastic) bridge, the Fig. 3 scene (G = 0.0119, Oh = 0.79): h_min of
   method I (9 x 201) to t = 80 with 1% noise, G and eta_s (the Ohnesorge number) fitted
   through the 1D level.
@@ -63,18 +66,22 @@ def part_data():
     return out
 
 
-def fit_level(level, t, h, model_start, names, truth):
-    keep = t <= T_LEVEL[level]
-    exp = jv.Experiment("thinning", t[keep], h[keep], fidelity=level, eps=EPS, **LEVELS[level])
+def fit_level(level, t, h, model_start, names, truth, *, resolution=None, rtol=None,
+              t_max=None):
+    keep = t <= (T_LEVEL[level] if t_max is None else t_max)
+    resolution = LEVELS[level] if resolution is None else resolution
+    exp = jv.Experiment("thinning", t[keep], h[keep], fidelity=level, eps=EPS, **resolution)
+    tol = {} if rtol is None else {"rtol": rtol, "atol": rtol}
     t0 = time.perf_counter()
-    res = jv.fit(model_start, exp, names)
+    res = jv.fit(model_start, exp, names, **tol)
     first = time.perf_counter() - t0
     second = None
     if level != "2d":  # a 2D fit takes many minutes: timed once, with its compilation
         t0 = time.perf_counter()
-        jv.fit(model_start, exp, names)
+        jv.fit(model_start, exp, names, **tol)
         second = time.perf_counter() - t0
-    row = {"level": level, "points": int(keep.sum()), "t_max": float(t[keep][-1]),
+    row = {"level": level, "resolution": resolution, "rtol": rtol or 1e-10,
+           "points": int(keep.sum()), "t_max": float(t[keep][-1]),
            "converged": bool(res.converged), "message": res.message, "steps": int(res.steps),
            "wall_first_s": first, "wall_compiled_s": second, "wall_per_step_s":
            (second or first) / max(int(res.steps), 1), "chi2_red": float(res.chi2_red),
@@ -101,6 +108,19 @@ def part_fits(data, levels):
     return rows, window
 
 
+# the 1D fit's cost against its knobs, on the same data and machine: the optimiser's
+# tolerance (LM stops when a step changes the parameters by less than rtol relative; the
+# standard errors are about 1e-2) and the mesh (101 moving points for 201 fixed ones)
+FAST = [({"n_xi": 201, "dt": 1.0}, None), ({"n_xi": 201, "dt": 1.0}, 1e-6),
+        ({"n_xi": 101, "dt": 1.0, "mesh": "moving"}, 1e-6)]
+
+
+def part_fast(data):
+    t, h = np.asarray(data["t"]), np.asarray(data["h_min_noisy"])
+    return [fit_level("1d", t, h, jv.OldroydB(**START), list(TRUE), TRUE, resolution=res,
+                      rtol=rtol) for res, rtol in FAST]
+
+
 def part_elastic():
     truth = {"G": 0.0119, "eta_s": 0.79}
     m = jv.OldroydB(G=truth["G"], lam=float("inf"), eta_s=truth["eta_s"])
@@ -117,7 +137,7 @@ def part_elastic():
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--parts", nargs="+", default=["data", "fits", "elastic"])
+    ap.add_argument("--parts", nargs="+", default=["data", "fits", "fast", "elastic"])
     ap.add_argument("--levels", nargs="+", default=["0d", "1d", "2d"])
     ap.add_argument("--out", default="benchmarks/results/thinning_fit.json")
     a = ap.parse_args()
@@ -139,6 +159,13 @@ def main():
         old.update({r["level"]: r for r in rows})
         out["fits"] = [old[lv] for lv in ("0d", "1d", "2d") if lv in old]
         out["window"] = window
+        merge_json(out, a.out)
+    if "fast" in a.parts:
+        import json
+        from pathlib import Path
+
+        data = out.get("data") or json.loads(Path(a.out).read_text())["data"]
+        out["fast"] = part_fast(data)
         merge_json(out, a.out)
     if "elastic" in a.parts:
         out["elastic"] = part_elastic()

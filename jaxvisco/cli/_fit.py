@@ -205,8 +205,8 @@ def _build_model(name, values):
 PROTOCOL_OPTIONS = {"startup-shear": ("rate",), "startup-extension": ("rate",),
                     "step-strain": ("strain",), "caber": ("gamma", "R0"),
                     "creep": ("stress",), "laos": ("strain", "omega"),
-                    "thinning": ("fidelity", "eps", "t0", "t_end", "nxi", "neta", "dt", "rho",
-                                 "gamma", "R0")}
+                    "thinning": ("fidelity", "eps", "t0", "t_end", "nxi", "neta", "dt", "mesh",
+                                 "rho", "gamma", "R0")}
 # a thinning data set's conditions as the collapse command names them -> the Experiment's
 THINNING_NAMES = {"nxi": "n_xi", "neta": "n_eta", "t-end": "t_end"}
 # the thinning scene's parameters that --fit may name beside the material's
@@ -256,8 +256,8 @@ def _experiment(path, protocol: str, options: dict, where: str, columns=None):
 def _thinning_experiment(path, options, where, columns=None):
     """A thinning data set: columns t and h_min in the scene's units (R0 and
     sqrt(rho R0^3 / gamma)), or in SI with the conditions rho, gamma and R0 (converted here);
-    the scene's conditions as the collapse command names them (nxi, neta, dt, t-end) and
-    fidelity, eps, t0."""
+    the scene's conditions as the collapse command names them (nxi, neta, dt, mesh, t-end)
+    and fidelity, eps, t0."""
     import jaxvisco
 
     options = {THINNING_NAMES.get(k, k): v for k, v in options.items()}
@@ -289,7 +289,7 @@ def _thinning_experiment(path, options, where, columns=None):
 
 def _data_spec(spec: str):
     """``PATH:PROTOCOL[:name=value,...]`` -> (path, protocol, options); a thinning data set's
-    ``fidelity`` is a word (0d, 1d, 2d)."""
+    ``fidelity`` (0d, 1d, 2d) and ``mesh`` (fixed, moving) are words."""
     parts = spec.split(":")
     if len(parts) < 2 or not parts[0] or not parts[1]:
         raise CLIError(f"--data {spec}: expected PATH:PROTOCOL[:name=value,...]")
@@ -299,8 +299,8 @@ def _data_spec(spec: str):
         items = []
         for item in text.split(","):
             k, eq, v = item.partition("=")
-            if eq and k.strip() == "fidelity":
-                words["fidelity"] = v.strip()
+            if eq and k.strip() in ("fidelity", "mesh"):
+                words[k.strip()] = v.strip()
             else:
                 items.append(item)
         text = ",".join(items)
@@ -365,6 +365,11 @@ def read_spec(path: Path) -> dict:
         options = {}
         for k, v in d.items():
             if k in ("file", "protocol", "columns"):
+                continue
+            if k in ("fidelity", "mesh") and d.get("protocol") == "thinning":
+                if not isinstance(v, str):
+                    raise CLIError(f"{where}: {k} must be a word (\"{k} = ...\")")
+                options[k] = v
                 continue
             if isinstance(v, bool) or not isinstance(v, int | float):
                 raise CLIError(f"{where}: {k} must be a number")

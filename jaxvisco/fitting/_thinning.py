@@ -29,14 +29,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..rheometry import _protocols as rh
+from ..thread._defaults import MESHES
 
 FIDELITIES = ("0d", "1d", "2d")
 # per level: axial points, eta points, time step (scene units); 0D: points of its time grid
-RESOLUTION = {"0d": {"n_t": 2001}, "1d": {"n_xi": 201, "dt": 1.0},
-              "2d": {"n_xi": 101, "n_eta": 9, "dt": 1.0}}
+RESOLUTION = {"0d": {"n_t": 2001}, "1d": {"n_xi": 201, "dt": 1.0, "mesh": "fixed"},
+              "2d": {"n_xi": 101, "n_eta": 9, "dt": 1.0, "mesh": "fixed"}}
 # the options a thinning experiment takes (beside the data), with their defaults
 OPTIONS = {"fidelity": "1d", "eps": 0.05, "t0": 0.0, "t_end": None, "n_xi": None,
-           "n_eta": None, "dt": None}
+           "n_eta": None, "dt": None, "mesh": None}
 # the scene parameters that fit() may fit, with their bounds
 SCENE_PARAMETERS = {"t0": (None, None), "eps": (0.0, 1.0)}
 # a rise of h_min between two samples by more than this fraction is no thinning (noise of a
@@ -52,9 +53,10 @@ def thinning_options(options: dict, t: np.ndarray, h: np.ndarray | None) -> dict
     """The checked options of a thinning experiment, defaults filled in: ``fidelity``,
     ``eps`` in (0, 1), ``t0`` (the data time of the scene's start, at most the first data
     time), ``t_end`` (the scene's run length, by default 1.25 times the data's span after
-    ``t0``), and the level's resolution (``n_xi``, ``n_eta``, ``dt``; defaults
-    ``RESOLUTION``). Bad data (fewer than ``MIN_POINTS`` points, radii that are not
-    positive or that rise by more than ``RISE``) are refused with one line."""
+    ``t0``), and the level's resolution (``n_xi``, ``n_eta``, ``dt`` and ``mesh``: fixed,
+    moving or thinning, as for :func:`jaxvisco.collapse`; defaults ``RESOLUTION``). Bad data
+    (fewer than ``MIN_POINTS`` points, radii that are not positive or that rise by more than
+    ``RISE``) are refused with one line."""
     unknown = set(options) - set(OPTIONS)
     if unknown:
         raise ValueError(f"protocol 'thinning' takes no option {sorted(unknown)[0]!r}; it takes "
@@ -97,14 +99,18 @@ def thinning_options(options: dict, t: np.ndarray, h: np.ndarray | None) -> dict
                          f"({t[-1]:g} - t0 = {span:g})")
     o["t_end"] = t_end
     res = RESOLUTION[level]
-    for k in ("n_xi", "n_eta", "dt"):
+    for k in ("n_xi", "n_eta", "dt", "mesh"):
         if k not in res:
             if options.get(k) is not None:
                 raise ValueError(f"{k} does not apply to fidelity {level}")
             o.pop(k)
             continue
         v = res[k] if o[k] is None else o[k]
-        if k == "dt":
+        if k == "mesh":
+            if v not in MESHES:
+                raise ValueError(f"mesh must be one of {', '.join(MESHES)} for fidelity "
+                                 f"{level}, got {v!r}")
+        elif k == "dt":
             v = float(v)
             if not (math.isfinite(v) and 0 < v <= t_end):
                 raise ValueError(f"dt must be positive and at most t_end, got {v}")
@@ -131,13 +137,14 @@ def _level_run(model, eps, options):
         from ..thread._slender import collapse_slender_fixed
 
         s, h, codes = collapse_slender_fixed(model, eps=eps, n_xi=options["n_xi"],
-                                             dt=options["dt"], n_steps=n_steps, newton=NEWTON)
+                                             dt=options["dt"], n_steps=n_steps,
+                                             mesh=options["mesh"], newton=NEWTON)
     else:
         from ..thread._eulerian import collapse_fixed
 
         s, h, codes = collapse_fixed(model, eps=eps, n_xi=options["n_xi"],
                                      n_eta=options["n_eta"], dt=options["dt"],
-                                     n_steps=n_steps, newton=NEWTON)
+                                     n_steps=n_steps, mesh=options["mesh"], newton=NEWTON)
     h_min = jnp.min(h, axis=1)
     ok = jnp.concatenate([jnp.ones(1, bool), jnp.cumprod(codes == 0) > 0])
     return s, h_min, ok & jnp.isfinite(h_min) & (jnp.cumprod(h_min > 0) > 0)

@@ -767,7 +767,7 @@ def _never_breaks(material) -> bool:
 
 
 def collapse_fixed(material: AbstractMaterial, *, eps, n_xi: int, n_eta: int, dt: float,
-              n_steps: int, newton: dict | None = None):
+              n_steps: int, mesh="fixed", newton: dict | None = None):
     """``n_steps`` BDF2 steps of size ``dt`` from rest, inside ``lax.scan`` with
     ``jax.checkpoint`` per step and implicit-function derivatives at each Newton solve:
     differentiable with respect to the material's parameters and ``eps`` (pass them as
@@ -775,8 +775,9 @@ def collapse_fixed(material: AbstractMaterial, *, eps, n_xi: int, n_eta: int, dt
     (n_steps + 1, n_xi) and the Newton result codes of the steps (check them: a failed step
     is not retried). Call it under ``jax.jit``/``jax.grad``. G, Oh and eps may be traced;
     the scene's fields are chosen from the concrete lam and a (a traced lam keeps the
-    relaxation terms, a traced a the conformation tensor instead of labels)."""
-    scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=0.0)
+    relaxation terms, a traced a the conformation tensor instead of labels). ``mesh`` as for
+    :func:`collapse`; on a moving mesh ``h`` is the radius at the moving xi lines."""
+    scene = Scene(material, n_xi=n_xi, n_eta=n_eta, eps=0.0, mesh=mesh)
     res = Residual(scene)
     u0 = scene.initial_state(eps)
     ne = scene.grid.n_eta

@@ -35,14 +35,15 @@ def _prediction(level, t=TIMES, **options):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("level", ["1d", "2d"])
-def test_thinning_derivatives_match_central_differences(level):
+@pytest.mark.parametrize("level, mesh", [("1d", "fixed"), ("2d", "fixed"), ("1d", "moving")])
+def test_thinning_derivatives_match_central_differences(level, mesh):
     """d h_min(t_i) / d(G, lam, eta_s, eps, t0) in forward mode (the fit's Jacobian) against
     central differences with relative steps 1e-5: the runs' Newton solves end in an
     implicit-function step that makes each state exact to round-off, so the differences carry
     truncation O(1e-10) and round-off O(1e-16 / 1e-5) only. Bound 1e-6 of the largest entry of
-    the column (measured: 1d 5e-9, 2d 4e-9)."""
-    f = _prediction(level)
+    the column (measured: 1d 5e-9, 2d 4e-9). On the moving mesh the xi lines' positions are
+    unknowns of the same Newton solves."""
+    f = _prediction(level, mesh=mesh)
     p0 = jnp.array([TRUE["G"], TRUE["lam"], TRUE["eta_s"], 0.05, -1.0])
     J = np.asarray(jax.jacfwd(f)(p0))
     assert np.all(np.isfinite(J))
@@ -179,6 +180,9 @@ def test_window_fit_recovers_an_exponential_stage():
     (np.array([0.9, 0.8, 0.7, 0.6, 0.5]), {"rate": 1.0}, "takes no option 'rate'"),
     (np.array([0.9, 0.8, 0.7, 0.6, 0.5]), {"fidelity": "0d", "n_xi": 51}, "n_xi does not"),
     (np.array([0.9, 0.8, 0.7, 0.6, 0.5]), {"t_end": 2.0}, "does not reach the last data"),
+    (np.array([0.9, 0.8, 0.7, 0.6, 0.5]), {"mesh": "curved"}, "mesh must be one of"),
+    (np.array([0.9, 0.8, 0.7, 0.6, 0.5]), {"fidelity": "0d", "mesh": "moving"},
+     "mesh does not apply"),
 ])
 def test_bad_thinning_data_is_refused(data, options, message):
     t = np.linspace(1.0, 5.0, data.size)
