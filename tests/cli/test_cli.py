@@ -555,6 +555,8 @@ def test_fit_thinning_csv(tmp_path, capsys):
     ("fidelity=0d,rate=1", [], "rate does not apply to protocol thinning"),
     ("fidelity=0d", ["--init", "t0=1"], "t0 is a condition of a thinning data set"),
     ("fidelity=0d", ["--modes", "2"], "thread levels of a thinning data set"),
+    ("fidelity=1d,mesh=curved", [], "mesh must be one of fixed, moving, thinning"),
+    ("fidelity=0d,mesh=moving", [], "mesh does not apply to fidelity 0d"),
 ])
 def test_fit_thinning_bad_input_is_reported(tmp_path, capsys, cond, args, match):
     _write_csv(tmp_path / "thin.csv", ["t", "h_min"],
@@ -563,3 +565,22 @@ def test_fit_thinning_bad_input_is_reported(tmp_path, capsys, cond, args, match)
                  "oldroyd-b", "--fit", "G", *args])
     assert code == 2
     assert match in capsys.readouterr().err
+
+
+def test_a_thinning_data_set_takes_the_mesh_as_a_word(tmp_path):
+    """``mesh=moving`` on the command line and ``mesh = "moving"`` in a spec reach the
+    experiment (nothing runs)."""
+    from jaxvisco.cli._fit import _data_spec, _experiment, read_spec
+
+    csv = tmp_path / "thin.csv"
+    _write_csv(csv, ["t", "h_min"], np.column_stack([np.arange(1.0, 6.0),
+                                                      np.linspace(0.9, 0.5, 5)]))
+    path, protocol, options = _data_spec(f"{csv}:thinning:fidelity=1d,mesh=moving,nxi=101")
+    exp = _experiment(path, protocol, options, "--data")
+    assert exp.options["mesh"] == "moving" and exp.options["n_xi"] == 101
+    spec = tmp_path / "fit.toml"
+    spec.write_text('model = "oldroyd-b"\nfit = ["G"]\n[[data]]\nfile = "thin.csv"\n'
+                    'protocol = "thinning"\nfidelity = "2d"\nmesh = "thinning"\n')
+    (file, protocol, options, columns), = read_spec(spec)["data"]
+    exp = _experiment(file, protocol, options, "--spec", columns)
+    assert exp.options["fidelity"] == "2d" and exp.options["mesh"] == "thinning"

@@ -72,9 +72,11 @@ def test_newtonian_growth_rate_matches_linear_theory():
     late = t >= 15
     omega = np.polyfit(t[late], np.log(a[late]), 1)[0]
     ref = linear_growth_rate(0.5, 0.79)
-    assert abs(ref - 0.1291) < 5e-5
+    assert abs(ref - 0.1291) < 5e-5  # the brief's four digits (measured 2.7e-5)
     # BDF2's phase error (omega dt)^2 / 3 ~ 2e-4 and FD4 at 41 points ~ 1e-5 set the scale
+    # (measured 3.4e-4)
     assert abs(omega / ref - 1) < 2e-3
+    # the volume's quadrature of an exactly conserved quantity (measured 5.3e-9)
     assert np.max(np.abs(H["volume"] / H["volume"][0] - 1)) < 1e-8
 
 
@@ -380,9 +382,10 @@ def test_run_state_has_named_fields():
     np.testing.assert_array_equal(st.labels, X)
     assert st.A.shape == (21, 7, 4) and st.p.shape == (21, 5)
     np.testing.assert_allclose(st.r[:, -1], h)
-    # A from the labels is unimodular (incompressible deformation) to the scheme's accuracy
+    # A from the labels is unimodular (incompressible deformation) to the scheme's accuracy:
+    # det F = 1 holds at the pressure's nodes only (measured 1.3e-5 on 21 x 7; bound 4 times)
     A = np.asarray(eu.tensor(st.A))
-    assert np.max(np.abs(np.linalg.det(A) - 1)) < 1e-3
+    assert np.max(np.abs(np.linalg.det(A) - 1)) < 5e-5
     assert run.state(0).u_r.shape == (21, 7) and np.all(run.state(0).u_r == 0)
     # the names a user reaches for first
     np.testing.assert_array_equal(run.t, run.history["t"])
