@@ -1,6 +1,7 @@
 """Material parameters from a thinning thread, fitted through the thread solvers (issue 34).
 
     python benchmarks/thinning_fit.py [--parts data fits fast elastic] [--levels 0d 1d 2d]
+        [--rtol R]
 
 - data: the synthetic measurement. The De = 60 elasto-capillary thread (Oldroyd-B, G = 0.0395,
   lam = 60, eta_s = 0.79, eps = 0.05) by method I on 9 x 201 (log-conformation, moving mesh),
@@ -96,9 +97,10 @@ def fit_level(level, t, h, model_start, names, truth, *, resolution=None, rtol=N
     return row
 
 
-def part_fits(data, levels):
+def part_fits(data, levels, rtol=None):
     t, h = np.asarray(data["t"]), np.asarray(data["h_min_noisy"])
-    rows = [fit_level(lv, t, h, jv.OldroydB(**START), list(TRUE), TRUE) for lv in levels]
+    rows = [fit_level(lv, t, h, jv.OldroydB(**START), list(TRUE), TRUE, rtol=rtol)
+            for lv in levels]
     w = jv.window_fit(t, h)
     window = {"lambda_E": w.lambda_E, "stderr": w.stderr, "window": list(w.window),
               "points": w.points, "rule": w.rule,
@@ -140,6 +142,8 @@ def main():
     ap.add_argument("--parts", nargs="+", default=["data", "fits", "fast", "elastic"])
     ap.add_argument("--levels", nargs="+", default=["0d", "1d", "2d"])
     ap.add_argument("--out", default="benchmarks/results/thinning_fit.json")
+    ap.add_argument("--rtol", type=float, default=None,
+                    help="the fits part's LM tolerance (default: fit's, 1e-10)")
     a = ap.parse_args()
     out = {"machine": platform.platform(), "processor": platform.processor(),
            "truth": TRUE, "start": START, "eps": EPS}
@@ -151,7 +155,7 @@ def main():
         from pathlib import Path
 
         data = out.get("data") or json.loads(Path(a.out).read_text())["data"]
-        rows, window = part_fits(data, a.levels)
+        rows, window = part_fits(data, a.levels, a.rtol)
         try:
             old = {r["level"]: r for r in json.loads(Path(a.out).read_text()).get("fits", [])}
         except (OSError, ValueError):

@@ -357,11 +357,24 @@ def _thinning_fit(p):
         rows = [(x["level"], x["points"], x["t_max"],
                  *[f"{_fmt(x['values'][n], 4)} ± {_fmt(x['stderr'][n], 2)}" for n in names],
                  *[P(x["error_percent"][n], 3) for n in names],
-                 *[P(x["error_in_stderr"][n], 2) for n in names], x["steps"],
-                 x["wall_first_s"], x["wall_compiled_s"]) for x in p["fits"]]
+                 *[P(x["error_in_stderr"][n], 2) for n in names], x.get("rtol", 1e-10),
+                 x["steps"], x["wall_first_s"], x["wall_compiled_s"]) for x in p["fits"]]
         out.append(_table(["level", "points", "t max", *names, *[f"{n} error %" for n in names],
-                           *[f"{n} error/se" for n in names], "LM steps", "first s",
-                           "compiled s"], rows))
+                           *[f"{n} error/se" for n in names], "LM tolerance", "LM steps",
+                           "first s", "compiled s"], rows))
+    if "fast" in p:
+        out.append("\nThe 1D fit's cost against its knobs, on the same data and machine "
+                   "(*tolerance*: LM's rtol = atol, in the parameters' logarithms; the "
+                   "standard errors are about 1e-2 of the values):\n")
+        rows = []
+        for x in p["fast"]:
+            r = x["resolution"]
+            rows.append((f"{r['n_xi']} {r.get('mesh', 'fixed')}", _fmt(r["dt"]), x["rtol"],
+                         *[P(x["error_percent"][n], 3) for n in names], x["steps"],
+                         x["wall_first_s"], x["wall_compiled_s"], x["wall_per_step_s"]))
+        out.append(_table(["points, mesh", "dt", "tolerance",
+                           *[f"{n} error %" for n in names], "LM steps", "first s",
+                           "compiled s", "s per step"], rows))
     if "window" in p:
         w = p["window"]
         out.append(f"\nThe classical window line fit of the same data: lambda_E = "
