@@ -1,7 +1,8 @@
 """A regime map of the Fig. 3 bridge by ``jaxvisco sweep``, and what running points on
 long-lived workers saves against one command-line call per point.
 
-    python benchmarks/sweep.py [--nxi 101] [--parts map,compile,beads,beads-thinning,batch]
+    python benchmarks/sweep.py [--nxi 101]
+        [--parts map,compile,beads,beads-thinning,bead-check,batch]
                                [--out FILE]
 
 - map: method I (2D, 9 x NXI, lam = inf, eps = 0.05, to a plateau or t = 400) over 6 moduli
@@ -19,6 +20,10 @@ long-lived workers saves against one command-line call per point.
   and beads (``bead_ratio_max``, ``beads_max``), and per De the largest Oh with a bead
   (Bhat et al. 2010, Nature Phys. 6, 625: a satellite bead needs inertia, none at large Oh);
 - beads-thinning: the same on the thinning mesh (``mesh = "thinning"``, fixed steps);
+- bead-check: one of the thinning mesh's beads at large Oh (De = 4.64, Oh = 1.62) on 101 and
+  201 points at dt = 0.25, and on 201 points at dt = 0.125: the bead's ratio to its col and
+  the time at which h_min reaches the map's h-break 0.02, so that a bead that is an artefact
+  of the grid or the step would show as a change;
 - batch: 16 of those points (4 x 4) on one worker as one ``jax.vmap`` batch of 16 against
   batches of 1 (the points one after another in one compiled program), each from an empty
   cache, and the largest difference of their h_min at t = 10, 20, 50.
@@ -43,7 +48,7 @@ import jaxvisco as jv
 
 G = [float(g) for g in np.geomspace(0.005, 0.1, 6)]
 OH = [0.3, 0.79, 3.0]
-PARTS = ("map", "compile", "beads", "beads-thinning", "batch")
+PARTS = ("map", "compile", "beads", "beads-thinning", "bead-check", "batch")
 BEAD_SPEC = Path(__file__).parent.parent / "examples" / "beads.toml"
 BEAD_TIMES = [10, 20, 50]
 
@@ -117,6 +122,31 @@ def beads_part(d, out, mesh="fixed"):
           f"{out[key]['with_beads']}")
 
 
+def bead_check_part(out, lam=4.641588833612778, Oh=1.623508579639391, h_break=0.02):
+    import jaxvisco as jv
+    from jaxvisco.cli._sweep import bead_ratios
+
+    m = jv.OldroydB(0.0395, lam, Oh)
+    rows = []
+    for n_xi, dt in ((101, 0.25), (201, 0.25), (201, 0.125)):
+        t0 = time.perf_counter()
+        b = jv.collapse_slender_batch([m], eps=0.05, n_xi=n_xi, dt=dt, n_steps=round(100 / dt),
+                                      mesh="thinning")
+        t, h, codes, z = (np.asarray(x)[0] for x in b)
+        hmin = h.min(axis=1)
+        end = int(np.nonzero(hmin <= h_break)[0][0])
+        assert not np.any(codes[:end]), (n_xi, dt)
+        ratio = bead_ratios(h[end])
+        rows.append({"n_xi": n_xi, "dt": dt, "t_break": float(t[end]),
+                     "bead_ratio_at_break": float(ratio.max()) if ratio.size else None,
+                     "z_min_at_break": float(z[end][int(np.argmin(h[end]))]),
+                     "wall_s": time.perf_counter() - t0})
+        print(f"bead check {n_xi} points, dt {dt}: h_min {h_break} at t = {t[end]:.4g}, bead "
+              f"ratio {rows[-1]['bead_ratio_at_break']}", flush=True)
+    out["bead_check"] = {"lam": lam, "Oh": Oh, "G": 0.0395, "eps": 0.05, "mesh": "thinning",
+                         "h_break": h_break, "runs": rows}
+
+
 def batch_part(d, out):
     res = {}
     for size in (16, 1):
@@ -157,6 +187,8 @@ def main():
             beads_part(d, out)
         if "beads-thinning" in parts:
             beads_part(d, out, mesh="thinning")
+        if "bead-check" in parts:
+            bead_check_part(out)
         if "batch" in parts:
             batch_part(d, out)
     merge_json(out, a.out)

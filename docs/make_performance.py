@@ -415,6 +415,13 @@ def _sweep(p):
         out += _bead_map(p["beads"])
     if "beads_thinning" in p:
         out += _bead_map(p["beads_thinning"])
+    if "bead_check" in p:
+        c = p["bead_check"]
+        runs = "; ".join(f"{r['n_xi']} points, dt {_fmt(r['dt'])}: t = {_fmt(r['t_break'], 4)}, "
+                         f"ratio {_fmt(r['bead_ratio_at_break'])}" for r in c["runs"])
+        out.append(f"\nOne of the thinning mesh's beads at large Oh (De = {_fmt(c['lam'])}, "
+                   f"Oh = {_fmt(c['Oh'])}) under refinement: the time at which h_min reaches "
+                   f"{_fmt(c['h_break'])} and the bead's radius over its col then ({runs}).\n")
     if "batch" in p:
         b = p["batch"]
         out.append(f"\n{b['points']} of these points on one worker: one `jax.vmap` batch of "
