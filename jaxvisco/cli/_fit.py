@@ -289,7 +289,7 @@ def _thinning_experiment(path, options, where, columns=None):
 
 def _data_spec(spec: str):
     """``PATH:PROTOCOL[:name=value,...]`` -> (path, protocol, options); a thinning data set's
-    ``fidelity`` (0d, 1d, 2d) and ``mesh`` (fixed, moving) are words."""
+    ``fidelity`` (0d, 1d, 2d) and ``mesh`` (fixed, moving, thinning) are words."""
     parts = spec.split(":")
     if len(parts) < 2 or not parts[0] or not parts[1]:
         raise CLIError(f"--data {spec}: expected PATH:PROTOCOL[:name=value,...]")

@@ -370,9 +370,9 @@ def collapse_slender(material: AbstractMaterial, *, eps: float = _D["eps"],
 def collapse_slender_fixed(material: AbstractMaterial, *, eps, n_xi: int, dt: float,
                            n_steps: int, polymer_field: str = "auto", mesh="fixed",
                            newton: dict | None = None):
-    """``n_steps`` BDF2 steps of size ``dt`` of the slender-jet scene from rest (fixed mesh),
-    inside ``lax.scan`` with ``jax.checkpoint`` per step and implicit-function derivatives at
-    each Newton solve, as :func:`jaxvisco.collapse_fixed`: differentiable with respect to the
+    """``n_steps`` BDF2 steps of size ``dt`` of the slender-jet scene from rest, inside
+    ``lax.scan`` with ``jax.checkpoint`` per step and implicit-function derivatives at each
+    Newton solve, as :func:`jaxvisco.collapse_fixed`: differentiable with respect to the
     material's parameters and ``eps``, and ``jax.vmap``-able over them (a batch of runs in one
     program). Returns the 3-tuple ``(t, h, codes)``: ``t`` (n_steps + 1,), ``h`` (n_steps + 1,
     n_xi) and the Newton result codes of the steps (check them: a failed step is not
