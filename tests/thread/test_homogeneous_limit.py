@@ -111,6 +111,17 @@ def _check(laws, histories):
         assert Azz > 2.0, (name, Azz)  # stretched beyond the linear regime
 
 
+def _histories(run):
+    """``{dt: (t, L, A)}`` of ``run(dt)`` at each step of ``DTS``, every Newton step
+    converged."""
+    out = {}
+    for dt in DTS:
+        t, L, A, codes = run(jnp.asarray(dt))
+        assert np.all(np.asarray(codes) == 0)
+        out[dt] = (np.asarray(t), np.asarray(L), np.asarray(A))
+    return out
+
+
 def _run_2d(laws):
     """Method I (log-conformation, every law as one mode of a MultiMode, so one program
     serves them all) on 11 x 5; L and A at the node on the axis at z = 0."""
@@ -136,12 +147,7 @@ def _run_2d(laws):
         L, A = jax.vmap(node)(jnp.concatenate([u0[None], us]))
         return jnp.concatenate([jnp.zeros(1), ts]), L, A, codes
 
-    out = {}
-    for dt in DTS:
-        t, L, A, codes = run(jnp.asarray(dt))
-        assert np.all(np.asarray(codes) == 0)
-        out[dt] = (np.asarray(t), np.asarray(L), np.asarray(A))
-    return out
+    return _histories(run)
 
 
 def _run_1d(mode):
@@ -162,12 +168,7 @@ def _run_1d(mode):
         L, A = jax.vmap(node)(u)
         return t, L, A, codes
 
-    out = {}
-    for dt in DTS:
-        t, L, A, codes = run(jnp.asarray(dt))
-        assert np.all(np.asarray(codes) == 0)
-        out[dt] = (np.asarray(t), np.asarray(L), np.asarray(A))
-    return out
+    return _histories(run)
 
 
 def test_method_one_carries_fene_p_ptt_and_rolie_poly_as_their_homogeneous_flow():
