@@ -2,8 +2,7 @@
 long-lived workers saves against one command-line call per point.
 
     python benchmarks/sweep.py [--nxi 101]
-        [--parts map,compile,beads,beads-thinning,bead-check,batch]
-                               [--out FILE]
+        [--parts map,compile,beads,beads-thinning,bead-check,batch] [--out FILE]
 
 - map: method I (2D, 9 x NXI, lam = inf, eps = 0.05, to a plateau or t = 400) over 6 moduli
   G from 0.005 to 0.1 (log-spaced) and Oh = 0.3, 0.79, 3, on two local workers; each point's

@@ -67,9 +67,8 @@ def part_data():
     return out
 
 
-def fit_level(level, t, h, model_start, names, truth, *, resolution=None, rtol=None,
-              t_max=None):
-    keep = t <= (T_LEVEL[level] if t_max is None else t_max)
+def fit_level(level, t, h, model_start, names, truth, *, resolution=None, rtol=None):
+    keep = t <= T_LEVEL[level]
     resolution = LEVELS[level] if resolution is None else resolution
     exp = jv.Experiment("thinning", t[keep], h[keep], fidelity=level, eps=EPS, **resolution)
     tol = {} if rtol is None else {"rtol": rtol, "atol": rtol}
